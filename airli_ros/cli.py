@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("airli_ros.jobs.record", "record topics into an mcap bag (live graph, or --sim lockstep run)"),
     "replay": ("airli_ros.jobs.replay", "replay a bag through a fresh graph in lockstep; --check compares"),
     "bag": ("airli_ros.jobs.bag", "info / echo / recover an mcap bag"),
+    "chaos": ("airli_ros.jobs.chaos", "inject faults into the playing node graph; print a table per scenario"),
+    "shooting": ("airli_ros.jobs.shooting", "generate the shooting dataset / train the energy model"),
 }
 
 

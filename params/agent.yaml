@@ -7,3 +7,4 @@ use_shooting_model: true  # false: SHOOT plans fall back to the defend/prepare p
 planner_max_substep: 0.08 # [s] sub-step of the contact planners' own puck model (exact flow; saves time)
 shoot_in_defend: false    # defend task: make SHOOT plans (a shot sends the puck out of our half: task failed)
 shoot_in_prepare: false   # prepare task: make SHOOT plans (same)
+prepare_in_defend: true   # defend task: make PREPARE plans (false: once the puck is stopped it is left alone)

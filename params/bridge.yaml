@@ -32,7 +32,10 @@ controller:
   kp: [1500, 1500, 1200, 1200, 1000, 1000, 500]   # [N m/rad] PD position gains J1..J7
   kd: [60, 80, 60, 30, 10, 1, 0.5]                 # [N m s/rad] PD velocity gains J1..J7
   velocity_filter_gain: 0.274   # [-] observed dq = 0.274 new + 0.726 old, per 1 ms step
-  min_horizon: 0.001            # [s] a command closer than this in time is reached in this time
+  min_horizon: 0.015            # [s] a command closer than this in time (it came late) is reached in this time:
+                                #     a late command is never rushed (lockstep commands span 0.02 s)
   home_speed_fraction: 0.5      # [-] peak joint speed of a move home, fraction of the velocity limit
   home_min_duration: 0.5        # [s] shortest move home
+  run_out_decel: [8.0, 8.0, 10.0, 10.0, 12.0, 15.0, 15.0]  # [rad/s^2] a segment that ends with no next command
+                                #     (it came late) runs out to rest at this deceleration, then holds
 

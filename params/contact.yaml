@@ -8,21 +8,30 @@ common:
   path_dt: 0.02             # [s] puck path prediction step of the shot planner (mean of the belief)
   reach_speed: 1.5          # [m/s] mean mallet speed assumed for "reachable in time"
   reach_slack: 0.02         # [m] distance the mallet covers at once
+  reach_accel: 0.0          # [m/s^2] > 0: defend / prepare contacts must also be reachable as a time-optimal
+                            #     move to the contact state with this acceleration (0: position test only)
+  reach_time_fraction: 0.8  # [-] ... within this fraction of the time left
   commit_min: 0.04          # [s] the previous contact time is kept while at least this far ahead
   mallet_margin: 0.005      # [m] kept inside the mallet box (rims minus radius, EE bounds)
+  lock_time: 0.12           # [s] a valid plan whose contact is closer than this is held unchanged ...
+  lock_tolerance: 0.02      # [m] ... while the puck still arrives within this of the planned point ...
+  follow_through: 0.04      # [s] ... and for this long after the contact time
 
 shoot:
-  t_min: 0.25               # [s] earliest contact, from now
+  t_min: 0.4                # [s] earliest contact, from now (time for the run-up: 0.25 gave 19/30 hit
+                            #     successes, 0.4 24/30, 0.5 22/30 on seeds 1000-1029)
   t_max: 1.0                # [s] latest contact, from now
   x_min: 0.70               # [m] hit region (puck centre) ...
   x_max: 1.40               # [m]
   y_abs_max: 0.42           # [m]
   speed_max: 0.8            # [m/s] a faster puck is not shot
+  speed_fraction: 1.0       # [-] mallet speed at the contact, fraction of the speed map's
 
 defend:
-  t_min: 0.1                # [s] earliest intercept, from now
+  t_min: 0.2                # [s] earliest intercept, from now (time for the mallet to get set)
   t_max: 1.5                # [s] latest intercept, from now
-  x_min: 0.64               # [m] intercept zone, puck centre x (our half)
+  x_min: 0.76               # [m] intercept zone, puck centre x (our half; a puck stopped nearer our end
+                            #     than table x -0.8 fails the defend task)
   x_max: 1.35               # [m]
   n_times: 4                # [-] intercept times spread over the zone
   n_normals: 5              # [-] contact normals around the incoming direction ...
@@ -41,10 +50,10 @@ defend:
   w_fast: 1.0               # [-] ... weight of P(vx > vx_max)
   w_effort: 0.01            # [s^2/m^2] weight of the mallet speed^2
   w_late: 0.05              # [1/s] cost per second of waiting for the intercept
-  rest_x_min: 0.75          # [m] the puck should come to rest between this x ...
+  rest_x_min: 0.78          # [m] the puck should come to rest between this x ...
   rest_x_max: 1.30          # [m] ... and this (free slide of the post-contact mean)
   rest_time: 4.0            # [s] slide time for that rest position
-  w_rest: 20.0              # [1/m^2] weight of the squared distance of the rest x outside that band
+  w_rest: 500.0             # [1/m^2] weight of the squared distance of the rest x outside that band
 
 prepare:
   t_min: 0.25               # [s] earliest contact, from now
@@ -66,3 +75,17 @@ prepare:
   mallet_speed_max: 1.5     # [m/s]
   w_var: 1.0                # [-] weight of the post-contact velocity variance
   path_dt: 0.04             # [s] puck path prediction step of this planner
+
+opponent:                   # the opponent's mallet (mocap OpponentMallet): shots aim past it
+  enabled: false            # true: shots aim past the opponent (measured worse on the hit task so far: see NOTES.md)
+  velocity_window: 0.12     # [s] recent samples fitted by a straight line (position, velocity)
+  max_age: 0.2              # [s] newest sample older than this: no prediction, no blocking
+  max_horizon: 1.0          # [s] longest extrapolation ahead of the newest sample
+  speed_max: 3.0            # [m/s] fitted speed clipped to this
+  clearance: 0.01           # [m] added to the puck + mallet radii: a path closer than that is blocked
+  spread_rate: 0.1          # [m/s] the blocking distance grows this much per second of prediction
+  softness: 0.01            # [m] width of the smooth step from clear to blocked
+  w_block: 300.0            # [-] energy of a path through the mallet (the shooting energy's units; its
+                            #     minimum sits some hundreds below the angles 30 deg away)
+  shot_speed_gain: 1.3      # [-] puck speed after the shot per m/s of mallet speed (time of flight)
+  damping: 0.5              # [1/s] free-slide decay for the time of flight

@@ -18,6 +18,7 @@ mpc:
   horizon_std: 0.04         # [s] spread of the sampled contact time
   t_min: 0.06               # [s] shortest horizon replanned; closer contacts follow the previous plan
   t_max: 3.0                # [s] longest horizon planned
+  follow_through: 0.04      # [s] after the contact time the hit goes on at its contact velocity this long
   x_max: 1.45               # [m] mallet x upper bound (our half, reach), base frame
   bound_margin: 0.008       # [m] kept inside the table bounds (rims minus mallet radius, EE bounds)
   v_max: 5.0                # [m/s] Cartesian mallet speed limit
@@ -88,5 +89,6 @@ speed_map:
   ny: 31                    # [-] grid points along y
   n_angles: 72              # [-] directions over 2 pi (even: d and -d share a value)
   velocity_fraction: 0.95   # [-] fraction of dq_max the map allows (the referee's)
+  velocity_margin: 0.12     # [rad/s] kept inside that (the joint QP's dq_margin: the map holds what the QP allows)
   ik_tol: 1.0e-6            # [m] IK residual for a reachable grid point
   link_z_margin: 0.01       # [m] wrist/elbow clearance above link_z_min_base for a reachable point

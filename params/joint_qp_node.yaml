@@ -32,6 +32,9 @@ resync_tol_rad: 0.2             # [rad] a measured joint position this far from 
 hold_speed_tol_rad_s: 0.05      # [rad/s] braking (pause, stop, watchdog, bad input): once every commanded joint speed is below this, the node holds that position with dq = 0 (no null-space creep)
 joint_state_timeout_s: 0.05     # [s] a joint state older than this (stamp vs ROS time) is stale: the last command is decelerated
 joint_state_max_future_s: 0.05  # [s] a joint state stamped further ahead of the clock is unusable (same fallback)
+joint_state_reject_future_s: 0.5 # [s] a joint state stamped this far ahead is dropped on arrival (it must not block the ordering)
+joint_state_max_jump_rad: 0.05   # [rad] a joint state this far (any joint) from the previous one carried forward is a jump ...
+joint_state_jump_confirm: 5      # [-] ... taken only once this many states in a row agree with it (a real move, e.g. a sim reset)
 reference_max_future_s: 0.1     # [s] a reference stamped further ahead of the clock is rejected (braking until a good one)
 reference_lead_s: 0.02          # [s] reference stamp minus the time it was computed (the MPC's dt, control.yaml mpc.dt)
 reference_period_s: 0.02        # [s] the MPC's tick period (mallet_mpc_node.yaml rate_hz 50)

@@ -11,3 +11,5 @@ max_future_s: 0.05          # [s] a puck state stamped further ahead of the node
 accept_empty_frame: true    # accept a puck state with an empty header.frame_id as being in the base frame
 diagnostics_period_s: 1.0   # [s] /diagnostics period (steady time, so also while sim time is paused)
 log_period_s: 2.0           # [s] at most one warning per bad-input reason in this period
+task: match                 # task hint (hit | defend | prepare | match): in defend/prepare a SHOOT decision is published as HOME unless agent.yaml's shoot_in_defend/shoot_in_prepare; settable at run time
+agent_file: agent           # pipeline choices shared with the in-process agent (params/agent.yaml: shoot_in_defend, shoot_in_prepare)

@@ -17,11 +17,16 @@ How it is cheap enough for Python at 1 kHz:
   actuator with force ``kp ctrl - kp q - kd dq`` limited to ``+-tau_max``
   (:class:`sim_bridge.scene.ArmActuation`), so the controller only writes
   ``ctrl = q_des + (kd/kp) dq_des + tau_ff/kp``;
-- the cubic's coefficients (already combined with ``kd/kp``) and ``1/kp`` sit in one
-  matrix; one matrix-vector product with (powers of time, bias forces) gives
-  ``q_des + (kd/kp) dq_des + bias/kp`` and ``qdd_des`` for every robot at once, and
-  one ``mj_mulM`` gives ``M qdd_des``;
+- the cubic's coefficients (already combined with ``kd/kp``) sit in one matrix;
+  :meth:`JointTrackingController.advance` evaluates ``q_des + (kd/kp) dq_des`` and
+  ``qdd_des`` of every robot for all steps up to the next agent tick (or segment
+  end) in one matrix product, so a physics step only adds
+  ``(M qdd_des + bias) / kp`` (one ``mj_mulM`` on the mass matrix ``mj_step1``
+  factored, three in-place vector operations) and the two servo angles;
 - the velocity filter stores each step's ``qvel`` and folds the block in on demand.
+
+:meth:`JointTrackingController.before_step` is the same control law written out
+step by step (the reference the fast path is tested against).
 
 The controller also sets the two striker servos of each robot every step so that
 the mallet's local z stays along world -z (mallet parallel to the table).
@@ -47,6 +52,9 @@ _TIME_EPS = 1e-9
 # coefficients (a0..a3) -> coefficients of the first / second time derivative
 _D_VEL = np.array([[0, 0, 0, 0], [1, 0, 0, 0], [0, 2, 0, 0], [0, 0, 3, 0]], dtype=float)
 _D_ACC = np.array([[0, 0, 0, 0], [0, 0, 0, 0], [2, 0, 0, 0], [0, 6, 0, 0]], dtype=float)
+_POWERS = np.arange(4.0)
+# coefficients (a0..a3) -> (a0..a3, those of the first, those of the second derivative)
+_DERIVATIVES = np.vstack((np.eye(4), _D_VEL.T, _D_ACC.T))
 
 
 def _powers(s: float) -> tuple[float, float, float]:
@@ -80,6 +88,9 @@ class ControllerConfig:
     home_speed_fraction: float = param(0.5, lo=0.05, hi=1.0,
                                        doc="peak joint speed of a move home, fraction of the limit")
     home_min_duration: float = param(0.5, unit="s", lo=0.02, hi=10.0)
+    run_out_decel: tuple[float, ...] = param(
+        (8.0, 8.0, 10.0, 10.0, 12.0, 15.0, 15.0), unit="rad/s^2", length=7, lo=0.1, hi=1e3,
+        doc="a segment that ends with no next command runs out to rest at this deceleration")
 
     def actuation(self, tau_max: np.ndarray) -> ArmActuation:
         """The scene's arm actuators for these gains and the torque limits (7,) [N m]."""
@@ -97,7 +108,8 @@ class JointTrackingController:
         index: addresses of the robots in ``model``.
         config: gains and timing.
         dq_max: (7,) [rad/s] velocity limits of one arm (used to time moves home).
-        block: steps of joint velocity kept before they are folded into the filter.
+        block: steps of joint velocity kept before they are folded into the filter,
+            and the length of a tabulated run of the law (the sim gives its agent period).
 
     Raises:
         ModelError: the model's actuators do not follow the dof order.
@@ -112,12 +124,15 @@ class JointTrackingController:
         nv = model.nv
         n_rob = len(index.robots)
         self._n_robots = n_rob
+        self._dt = float(model.opt.timestep)
+        self._run_out_decel = np.asarray(config.run_out_decel, dtype=float)
         self._arm = [slice(r.arm_dof, r.arm_dof + N_ARM) for r in index.robots]
         offsets = {r.arm_dof - r.arm_ctrl for r in index.robots}
         offsets |= {r.striker_dof - r.servo_ctrl for r in index.robots}
         if len(offsets) != 1 or model.nu != nv - next(iter(offsets)):
             raise ModelError("scene: actuators must follow the dof order (arm, servos per robot)")
-        self._ctrl_off = next(iter(offsets))
+        off = next(iter(offsets))
+        self._ctrl_off = off
         kp = np.zeros(nv)
         kd = np.zeros(nv)
         for sl in self._arm:
@@ -134,24 +149,35 @@ class JointTrackingController:
         self._force = data.actuator_force
         # segment of each robot: q(s) = a0 + a1 s + a2 s^2 + a3 s^3, s = t - t0
         self._coef = np.zeros((n_rob, 4, N_ARM))
+        self._states = np.zeros((4, N_ARM))      # q0, v0, q1, v1 of a new segment
+        self._segment = np.zeros((12, N_ARM))    # its coefficients and their derivatives
+        self._pw2 = np.zeros((2, 4))
+        self._pw2[0, 0] = 1.0
         # per robot, Python floats (cheaper than numpy scalars in the 1 kHz loop)
         self._t0 = [0.0] * n_rob
         self._t_end = [-math.inf] * n_rob  # -inf: holding
         self._hermite_T = math.nan
         self._hermite = np.eye(4)
         self._next_switch = math.inf
-        # lin = P @ x with x = (powers of s per robot, qfrc_bias):
-        #   lin[:nv] = q_des + (kd/kp) dq_des + bias/kp,   lin[nv:] = qdd_des
-        n_pow = 4 * n_rob
-        self._n_pow = n_pow
-        self._P = np.zeros((2 * nv, n_pow + nv))
-        self._P[:nv, n_pow:] = np.diag(self._inv_kp)
-        self._x = np.zeros(n_pow + nv)
-        self._x_bias = self._x[n_pow:]
-        self._lin = np.zeros(2 * nv)
-        self._qdd = self._lin[nv:]
-        off = self._ctrl_off
-        self._lin_ctrl = self._lin[off:nv]
+        # With pow = (1, s, s^2, s^3 of each robot), a row vector:
+        #   pow @ self._lin_coef = q_des + (kd/kp) dq_des  on the actuated dofs (ctrl order),
+        #   pow @ self._acc_coef = qdd_des                 on every dof.
+        self._n_lin = nv - off
+        self._coef_all = np.zeros((4 * n_rob, nv - off + nv))
+        self._lin_coef = self._coef_all[:, :nv - off]
+        self._acc_coef = self._coef_all[:, nv - off:]
+        # per robot, views bound once: its coefficients, its blocks of the two
+        # evaluation matrices, its kd / kp
+        self._rows = [(self._coef[i],
+                       self._lin_coef[4 * i:4 * i + 4, sl.start - off:sl.stop - off],
+                       self._acc_coef[4 * i:4 * i + 4, sl],
+                       self._rho[sl].copy())
+                      for i, sl in enumerate(self._arm)]
+        # the tabulated run: rows for steps _tab_k0 .. _tab_end - 1 (empty: none yet)
+        self._tab_k0 = 0
+        self._tab_end = 0
+        self._tab_lin: list[np.ndarray] = []
+        self._tab_acc: list[np.ndarray] = []
         self._mqdd = np.zeros(nv)
         self._mqdd_ctrl = self._mqdd[off:]
         self._inv_kp_ctrl = self._inv_kp[off:].copy()
@@ -170,6 +196,8 @@ class JointTrackingController:
         # flat index of R7[2, 0] (third row of link 7's rotation) and the servo ctrl index
         self._servo_rows = [(9 * r.wrist_body + 6, r.servo_ctrl) for r in index.robots]
         self._xmat_flat = data.xmat.reshape(-1)
+        self._servo_src = np.array([k + j for k, _ in self._servo_rows for j in range(3)])
+        self._servo_dst = [(act, act + 1, 3 * i) for i, (_, act) in enumerate(self._servo_rows)]
 
     # ------------------------------------------------------------------ targets
     def reset(self, t: float, q_hold: list[np.ndarray]) -> None:
@@ -183,18 +211,25 @@ class JointTrackingController:
 
     def desired(self, robot: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Desired (q, dq) [rad, rad/s] of robot number ``robot`` at time ``t`` [s] (copies)."""
+        out = np.empty((2, N_ARM))
+        self._desired_into(robot, t, out)
+        return out[0], out[1]
+
+    def _desired_into(self, robot: int, t: float, out: np.ndarray) -> None:
+        """Write the desired q (row 0) and dq (row 1) at ``t`` into ``out`` (2, 7)."""
         t_end = self._t_end[robot]
+        pw = self._pw2                      # rows: (1, s, s^2, s^3), (0, 1, 2 s, 3 s^2)
         if t > t_end + _TIME_EPS:
             # holding, or past the end: the segment's end position at rest
             t = t_end if t_end > -math.inf else self._t0[robot]
-            q = np.dot((1.0, *(_powers(t - self._t0[robot]))), self._coef[robot])
-            return q, np.zeros(N_ARM)
-        # at the end time itself the segment's end state holds (velocity continuity
-        # when the next command arrives exactly then)
-        s = min(t, t_end) - self._t0[robot]
-        s1, s2, s3 = _powers(s)
-        c = self._coef[robot]
-        return np.dot((1.0, s1, s2, s3), c), np.dot((0.0, 1.0, 2.0 * s1, 3.0 * s2), c)
+            pw[0, 1:] = _powers(t - self._t0[robot])
+            pw[1, 1:] = 0.0
+        else:
+            # at the end time itself the segment's end state holds (velocity continuity
+            # when the next command arrives exactly then)
+            s1, s2, s3 = _powers(min(t, t_end) - self._t0[robot])
+            pw[:, 1:] = ((s1, s2, s3), (1.0, 2.0 * s1, 3.0 * s2))
+        np.dot(pw, self._coef[robot], out=out)
 
     def set_target(self, robot: int, q: np.ndarray, dq: np.ndarray, t_target: float,
                    t_now: float) -> None:
@@ -203,21 +238,17 @@ class JointTrackingController:
         The caller validates the command (finite, within limits, in the future); a
         target closer than ``min_horizon`` is given ``min_horizon``.
         """
-        q0, v0 = self.desired(robot, t_now)
+        states = self._states                  # rows: q0, v0, q1, v1
+        self._desired_into(robot, t_now, states[:2])
+        states[2] = q
+        states[3] = dq
         T = max(float(t_target) - float(t_now), self.config.min_horizon)
-        c = self._coef[robot]
-        # rows: q0, v0, q1, v1 -> cubic coefficients a0..a3 on [0, T]
-        c[0] = q0
-        c[1] = v0
-        c[2] = q
-        c[3] = dq
         if T != self._hermite_T:  # commands nearly always span the same 20 ms
-            self._hermite = _hermite_to_cubic(T)
+            self._hermite = _DERIVATIVES @ _hermite_to_cubic(T)
             self._hermite_T = T
-        c[:] = self._hermite @ c
         self._t0[robot] = float(t_now)
         self._t_end[robot] = float(t_now) + T
-        self._load_rows(robot)
+        self._load_rows(robot, np.dot(self._hermite, states, out=self._segment))
         self._update_next_switch()
 
     def home_duration(self, robot: int, q_home: np.ndarray, t_now: float) -> float:
@@ -237,29 +268,46 @@ class JointTrackingController:
         return self._t_end[robot]
 
     def _set_hold(self, robot: int, q: np.ndarray) -> None:
-        c = self._coef[robot]
-        c[0] = q
-        c[1:] = 0.0
+        seg = self._segment
+        seg[0] = q
+        seg[1:] = 0.0
         self._t_end[robot] = -math.inf
-        self._load_rows(robot)
+        self._load_rows(robot, seg)
 
-    def _load_rows(self, robot: int) -> None:
-        """Copy robot ``robot``'s coefficients into its block of the matrix P."""
-        ct = self._coef[robot].T          # (7, 4): a0..a3 per joint
-        sl = self._arm[robot]
-        nv = self.model.nv
-        cols = slice(4 * robot, 4 * robot + 4)
-        # q + rho dq has coefficients a_j + rho (j + 1) a_{j+1}; qdd has 2 a2, 6 a3
-        self._P[sl, cols] = ct + self._rho[sl, None] * (ct @ _D_VEL)
-        self._P[nv + sl.start:nv + sl.stop, cols] = ct @ _D_ACC
+    def _load_rows(self, robot: int, seg: np.ndarray) -> None:
+        """Take robot ``robot``'s new segment (rows: a0..a3, d/dt, d2/dt2 coefficients).
+
+        ``seg`` is (12, 7): the cubic's coefficients per joint, then those of its
+        first and second time derivative.
+        """
+        coef, lin, acc, rho = self._rows[robot]
+        coef[...] = seg[0:4]
+        # q + rho dq on the actuator inputs, qdd on the dofs
+        np.multiply(seg[4:8], rho, out=lin)
+        lin += coef
+        acc[...] = seg[8:12]
+        self._tab_end = self._tab_k0  # the tabulated run is out of date
 
     def _hold_target(self, robot: int) -> np.ndarray:
         return self.desired(robot, math.inf)[0]
 
     def _switch_holds(self, t: float) -> None:
+        """Segments that ended before ``t`` with no next command: run out to rest, then hold.
+
+        A segment ending in motion (the next command is late) continues as a constant
+        deceleration to rest (``run_out_decel``), as the robot's trajectory controller
+        would stop, instead of a position hold that stops the arm within a step.
+        """
         for i in range(self._n_robots):
-            if -math.inf < self._t_end[i] < t - _TIME_EPS:
-                self._set_hold(i, self._hold_target(i))
+            t_end = self._t_end[i]
+            if not -math.inf < t_end < t - _TIME_EPS:
+                continue
+            q1, v1 = self.desired(i, t_end)
+            T = float(np.max(np.abs(v1) / self._run_out_decel))
+            if T <= self.config.min_horizon:
+                self._set_hold(i, q1)
+            else:
+                self.set_target(i, q1 + 0.5 * T * v1, np.zeros(N_ARM), t_end + T, t_end)
         self._update_next_switch()
 
     def _update_next_switch(self) -> None:
@@ -267,37 +315,101 @@ class JointTrackingController:
         self._next_switch = min(ends) if ends else math.inf
 
     # ------------------------------------------------------------------ per step
+    def advance(self, k: int, n: int) -> None:
+        """Run ``n`` physics steps (``mj_step1``, control, ``mj_step2``) from step ``k``.
+
+        Step ``j`` is at sim time ``(k + j) * timestep``. Each step writes the same
+        ``ctrl`` as :meth:`before_step` and records ``qvel`` as :meth:`after_step`;
+        the time-dependent part of the law is evaluated for a run of steps at once
+        and kept until the segments change, so one call per step costs little more.
+        """
+        m, d = self.model, self.data
+        step1, step2, mul_m = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_mulM
+        add, multiply = np.add, np.multiply
+        mqdd, mqdd_ctrl, inv_kp, bias, ctrl = (self._mqdd, self._mqdd_ctrl, self._inv_kp_ctrl,
+                                               self._bias, self._ctrl)
+        qvel, rows, n_rows = self._qvel, self._block_rows, len(self._block_rows)
+        xm, src, dst = self._xmat_flat, self._servo_src, self._servo_dst
+        atan2, asin = math.atan2, math.asin
+        while n > 0:
+            if not self._tab_k0 <= k < self._tab_end:
+                self._tabulate(k)
+            j = k - self._tab_k0
+            run = min(n, self._tab_end - k)
+            nb = self._n_block
+            for lin, qdd in zip(self._tab_lin[j:j + run], self._tab_acc[j:j + run], strict=True):
+                step1(m, d)
+                mul_m(m, d, mqdd, qdd)
+                add(mqdd, bias, out=mqdd)
+                multiply(mqdd_ctrl, inv_kp, out=mqdd_ctrl)
+                add(mqdd_ctrl, lin, out=ctrl)
+                # as mallet_servo_targets: R7[2, :] of each robot in one gather
+                v = xm[src].tolist()
+                for a0, a1, i in dst:
+                    r1 = v[i + 1]
+                    ctrl[a0] = atan2(-v[i], abs(v[i + 2]))
+                    # clipped into asin's domain; NaN goes to -1 instead of raising
+                    ctrl[a1] = asin(r1 if -1.0 <= r1 <= 1.0 else (1.0 if r1 > 0.0 else -1.0))
+                step2(m, d)
+                rows[nb][:] = qvel
+                nb += 1
+                if nb == n_rows:
+                    self._n_block = nb
+                    self._fold()
+                    nb = 0
+            self._n_block = nb
+            k += run
+            n -= run
+
+    def _tabulate(self, k: int) -> None:
+        """Tabulate (q_des + rho dq_des on ctrl, qdd_des) for a run of steps from ``k``.
+
+        The run is ``block`` steps long, or shorter where a segment ends (switches to
+        holding) inside it, so that every row is the law :meth:`before_step` would
+        use. Runs start where the previous one ended or the segments changed, never
+        where a caller splits its steps, so results do not depend on the split.
+        """
+        dt = self._dt
+        if k * dt > self._next_switch + _TIME_EPS:
+            self._switch_holds(k * dt)
+        n = len(self._block_rows)
+        last = self._next_switch + _TIME_EPS
+        while n > 1 and (k + n - 1) * dt > last:
+            n -= 1
+        t = np.arange(k, k + n) * dt           # the same k * dt as the sim's clock
+        s = np.subtract.outer(t, self._t0)     # (steps, robots)
+        pw = np.power(s[:, :, None], _POWERS).reshape(n, -1)
+        tab = pw @ self._coef_all
+        self._tab_lin = list(tab[:, :self._n_lin])
+        self._tab_acc = list(tab[:, self._n_lin:])
+        self._tab_k0 = k
+        self._tab_end = k + n
+
     def before_step(self, t: float) -> None:
         """Write the arm actuator inputs and the striker servo targets to ``ctrl``.
 
+        The control law of one step, written out (the reference of :meth:`advance`).
         Call after ``mj_step1`` (kinematics, mass matrix and bias forces of the
         state at time ``t`` [s]) and before ``mj_step2``.
         """
         if t > self._next_switch + _TIME_EPS:
             self._switch_holds(t)
-        t0 = self._t0
-        x = self._x
-        if self._n_robots == 2:
-            s0 = t - t0[0]
-            s1 = t - t0[1]
-            x[:8] = (1.0, s0, s0 * s0, s0 * s0 * s0, 1.0, s1, s1 * s1, s1 * s1 * s1)
-        else:
-            for i in range(self._n_robots):
-                s = t - t0[i]
-                x[4 * i:4 * i + 4] = (1.0, s, s * s, s * s * s)
-        self._x_bias[:] = self._bias
-        np.dot(self._P, x, out=self._lin)
-        mqdd = self._mqdd_ctrl
-        mujoco.mj_mulM(self.model, self.data, self._mqdd, self._qdd)
-        np.multiply(mqdd, self._inv_kp_ctrl, out=mqdd)
-        np.add(mqdd, self._lin_ctrl, out=self._ctrl)
-        # striker servos (inlined mallet_servo_targets: this runs at 1 kHz)
-        item = self._xmat_flat.item
-        ctrl = self._ctrl
-        atan2, asin = math.atan2, math.asin
-        for k, act in self._servo_rows:
-            ctrl[act] = atan2(-item(k), abs(item(k + 2)))
-            ctrl[act + 1] = asin(max(-1.0, min(1.0, item(k + 1))))
+        nv = self.model.nv
+        q_des = np.zeros(nv)
+        dq_des = np.zeros(nv)
+        qdd_des = np.zeros(nv)
+        for i, sl in enumerate(self._arm):
+            s = t - self._t0[i]
+            c = self._coef[i]
+            q_des[sl] = c[0] + s * (c[1] + s * (c[2] + s * c[3]))
+            dq_des[sl] = c[1] + s * (2.0 * c[2] + s * 3.0 * c[3])
+            qdd_des[sl] = 2.0 * c[2] + 6.0 * s * c[3]
+        tau_ff = np.zeros(nv)
+        mujoco.mj_mulM(self.model, self.data, tau_ff, qdd_des)
+        tau_ff += self._bias
+        off = self._ctrl_off
+        self._ctrl[:] = (q_des + self._rho * dq_des + self._inv_kp * tau_ff)[off:]
+        self.mallet_servo_targets()
 
     def mallet_servo_targets(self) -> None:
         """Set the striker servos so the mallet z axis is world -z (needs current xmat).

@@ -49,6 +49,7 @@ Rules (the challenge's, numbers in params/referee.yaml and params/robot.yaml):
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,6 +80,7 @@ EPISODE_TASKS = ("hit", "defend", "prepare")
 ROBOTS = ("iiwa_1", "iiwa_2")
 PENALTY_TYPES = ("ee_position", "wrist_elbow", "joint_position", "joint_velocity", "compute_time")
 
+_F64 = np.dtype(np.float64)
 _OTHER = {"iiwa_1": "iiwa_2", "iiwa_2": "iiwa_1"}
 # Sign of x of each robot's half in the table frame.
 _HALF_SIGN = {"iiwa_1": -1.0, "iiwa_2": 1.0}
@@ -209,6 +211,60 @@ def _vector(value: object, n: int) -> np.ndarray:
     return arr
 
 
+@dataclass(frozen=True)
+class _Limits:
+    """The constraint bounds of :func:`constraint_violations`, as Python floats."""
+
+    ee_x_min: float
+    ee_y_abs_max: float
+    ee_z: float
+    ee_z_tol: float
+    link_z_min: float
+    q_max: tuple[float, ...]    # (7,) [rad] limit_fraction * q_max
+    dq_max: tuple[float, ...]   # (7,) [rad/s] limit_fraction * dq_max
+
+    @classmethod
+    def of(cls, robot: RobotParams) -> _Limits:
+        return cls(
+            ee_x_min=float(robot.ee_x_min_base),
+            ee_y_abs_max=float(robot.ee_y_abs_max_base),
+            ee_z=float(robot.ee_z_base),
+            ee_z_tol=float(robot.ee_z_tol),
+            link_z_min=float(robot.link_z_min_base),
+            q_max=tuple((robot.limit_fraction * robot.q_max).tolist()),
+            dq_max=tuple((robot.limit_fraction * robot.dq_max).tolist()),
+        )
+
+
+def _floats(value: object, n: int) -> list[float]:
+    """``value`` as n Python floats (NaNs where it cannot be an (n,) vector)."""
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype is _F64:
+        return value.tolist()  # the sim's own arrays: skip the conversions
+    return _vector(value, n).tolist()
+
+
+def _within(values: list[float], bounds: tuple[float, ...]) -> bool:
+    """|v| <= bound for every entry (False on NaN)."""
+    return all(map(operator.le, map(abs, values), bounds))
+
+
+def _violations(state: RobotCheckState, lim: _Limits) -> tuple[str, ...]:
+    ee_x, ee_y, ee_z = _floats(state.ee_pos_base, 3)
+    wrist_z = _floats(state.wrist_pos_base, 3)[2]
+    elbow_z = _floats(state.elbow_pos_base, 3)[2]
+    out = []
+    if not (ee_x >= lim.ee_x_min and abs(ee_y) <= lim.ee_y_abs_max
+            and abs(ee_z - lim.ee_z) <= lim.ee_z_tol):
+        out.append("ee_position")
+    if not (wrist_z >= lim.link_z_min and elbow_z >= lim.link_z_min):
+        out.append("wrist_elbow")
+    if not _within(_floats(state.q, 7), lim.q_max):
+        out.append("joint_position")
+    if not _within(_floats(state.dq, 7), lim.dq_max):
+        out.append("joint_velocity")
+    return tuple(out)
+
+
 def constraint_violations(state: RobotCheckState, robot: RobotParams) -> tuple[str, ...]:
     """The constraint types ``state`` violates, in :data:`PENALTY_TYPES` order.
 
@@ -223,26 +279,7 @@ def constraint_violations(state: RobotCheckState, robot: RobotParams) -> tuple[s
     Returns:
         A subset of ("ee_position", "wrist_elbow", "joint_position", "joint_velocity").
     """
-    ee = _vector(state.ee_pos_base, 3)
-    wrist = _vector(state.wrist_pos_base, 3)
-    elbow = _vector(state.elbow_pos_base, 3)
-    q = _vector(state.q, 7)
-    dq = _vector(state.dq, 7)
-    out = []
-    ee_ok = (
-        ee[0] >= robot.ee_x_min_base
-        and abs(ee[1]) <= robot.ee_y_abs_max_base
-        and abs(ee[2] - robot.ee_z_base) <= robot.ee_z_tol
-    )
-    if not ee_ok:
-        out.append("ee_position")
-    if not (wrist[2] >= robot.link_z_min_base and elbow[2] >= robot.link_z_min_base):
-        out.append("wrist_elbow")
-    if not np.all(np.abs(q) <= robot.limit_fraction * robot.q_max):
-        out.append("joint_position")
-    if not np.all(np.abs(dq) <= robot.limit_fraction * robot.dq_max):
-        out.append("joint_velocity")
-    return tuple(out)
+    return _violations(state, _Limits.of(robot))
 
 
 def compute_time_penalty(times_s: Sequence[float], config: RefereeConfig) -> float:
@@ -308,6 +345,7 @@ class Referee:
         self.config = config
         self.table = table
         self.robot = robot
+        self._limits = _Limits.of(robot)
         # Half a step of slack, so "more than 15 s" on a 20 ms grid is robust to rounding.
         self._half_step = 0.5 * config.agent_dt
         self.reset("match")
@@ -382,7 +420,7 @@ class Referee:
                 self._close_chunk(t, events)
             if self._step >= self._steps:
                 self._finish(t, p, v, "time", events)
-        self._prev_puck = p if np.all(np.isfinite(p)) else None
+        self._prev_puck = p if _finite(p) else None
         if events:
             e = events[-1]
             self._last_event = f"{e.kind} {e.side} {e.detail}".strip()
@@ -423,7 +461,7 @@ class Referee:
         for name, state in robots.items():
             if name not in ROBOTS:
                 continue
-            for kind in constraint_violations(state, self.robot):
+            for kind in _violations(state, self._limits):
                 self._board.violations[name][kind] += 1
                 if kind in self._charged[name]:
                     continue
@@ -479,7 +517,7 @@ class Referee:
 
     def _match_rules(self, t: float, p: np.ndarray, v: np.ndarray, events: list[GameEvent]) -> None:
         m = self._match
-        finite = bool(np.all(np.isfinite(p)) and np.all(np.isfinite(v)))
+        finite = _finite(p) and _finite(v)
         if m.restart is not None:
             gap = float(np.linalg.norm(p - m.restart.point)) if finite else math.inf
             near = gap <= self.config.restart_tolerance
@@ -544,7 +582,7 @@ class Referee:
     def _episode_rules(
         self, t: float, p: np.ndarray, v: np.ndarray, events: list[GameEvent]
     ) -> None:
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        if not (_finite(p) and _finite(v)):
             self._end(t, False, "puck state not finite", events)
             return
         scorer = self._goal_scorer(p)
@@ -606,8 +644,15 @@ class Referee:
         events.append(GameEvent("episode_end", "", t, detail=f"{verdict}: {reason}"))
 
 
+def _finite(a: np.ndarray) -> bool:
+    """Every entry of the small vector ``a`` is finite (floats: no numpy reduction)."""
+    return all(map(math.isfinite, a.tolist()))
+
+
 def _planar(value: object) -> np.ndarray:
     """The first two components of a puck vector as floats; NaNs if it has fewer."""
+    if type(value) is np.ndarray and value.ndim == 1 and value.dtype is _F64 and value.size >= 2:
+        return value[:2].copy()  # the sim's own arrays: skip the conversions
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):

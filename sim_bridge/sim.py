@@ -205,13 +205,31 @@ class AirHockeySim:
         self._qdq_lim = np.concatenate((self._q_lim, self._dq_lim))
         self._robot_no = {name: i for i, name in enumerate(self.ROBOTS)}
         self._arm_q = [slice(r.arm_qpos, r.arm_qpos + N_ARM) for r in self.index.robots]
-        self._arm_v = [slice(r.arm_dof, r.arm_dof + N_ARM) for r in self.index.robots]
         p = self.index.puck_qpos
         self._puck_q = slice(p, p + 3)
         self._puck_v = slice(self.index.puck_dof, self.index.puck_dof + 3)
-        self._vel6 = np.zeros(6)
-        self._pts = np.zeros((3, 3))
-        self._wrist_elbow = [np.array([r.wrist_body, r.elbow_body]) for r in self.index.robots]
+        robots = self.index.robots
+        # gather indices of both robots at once (observation and referee checks)
+        self._arm_q_idx = np.concatenate([np.arange(r.arm_qpos, r.arm_qpos + N_ARM)
+                                          for r in robots])
+        self._arm_v_idx = np.concatenate([np.arange(r.arm_dof, r.arm_dof + N_ARM)
+                                          for r in robots])
+        self._arm_u_idx = np.concatenate([np.arange(r.arm_ctrl, r.arm_ctrl + N_ARM)
+                                          for r in robots])
+        self._mallet_sites = np.array([r.mallet_site for r in robots])
+        # flat indices of the checked points: the EE sites of all robots, then wrist and
+        # elbow bodies per robot (rows of the (points, 3) array _pts)
+        xyz = np.arange(3)
+        self._ee_flat = (3 * np.array([r.ee_site for r in robots])[:, None] + xyz).ravel()
+        self._link_flat = (3 * np.array([[r.wrist_body, r.elbow_body] for r in robots])
+                           .reshape(-1, 1) + xyz).ravel()
+        n_ee = 3 * len(robots)
+        self._pts = np.zeros(3 * n_ee)
+        self._pts_ee = self._pts[:n_ee]
+        self._pts_link = self._pts[n_ee:]
+        # views into data, bound once (attribute access builds a new array each time)
+        self._site_xpos_flat = self.data.site_xpos.reshape(-1)
+        self._xpos_flat = self.data.xpos.reshape(-1)
         self._steps = 0
         self._task = "match"
         self._opponent = "external"
@@ -223,9 +241,17 @@ class AirHockeySim:
         self.reject_counts: dict[str, dict[str, int]] = {}
         # base frames are fixed: world (= table) -> base of each robot
         mujoco.mj_kinematics(self.model, self.data)
-        self._base_pos = [self.data.xpos[r.base_body].copy() for r in self.index.robots]
-        self._base_rot = [self.data.xmat[r.base_body].reshape(3, 3).copy()
-                          for r in self.index.robots]
+        base_pos = np.array([self.data.xpos[r.base_body] for r in robots])
+        base_rot = np.array([self.data.xmat[r.base_body].reshape(3, 3) for r in robots])
+        # the robot of each row of _pts: EE of every robot, then wrist, elbow per robot
+        owner = np.concatenate((np.arange(len(robots)), np.repeat(np.arange(len(robots)), 2)))
+        # p_base = R^T (p_world - base) = p_world @ R - base @ R, one rotation per row
+        self._pts_rot = base_rot[owner]
+        self._pts_off = np.einsum("pi,pij->pj", base_pos[owner], self._pts_rot)
+        # the last check states and the arrays they view (q, dq, points in base frames)
+        self._checks: dict[str, RobotCheckState] = {}
+        self._check_arrays = (np.zeros((len(robots), N_ARM)), np.zeros((len(robots), N_ARM)),
+                              np.zeros((3 * len(robots), 3)))
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -301,9 +327,10 @@ class AirHockeySim:
         if q.shape != (N_ARM,) or dq.shape != (N_ARM,):
             return CommandResult(False, "wrong_length")
         both = np.concatenate((q, dq))
-        if not (np.isfinite(both).all() and math.isfinite(t_target)):
-            return CommandResult(False, "nan")
-        if (np.abs(both) > self._qdq_lim).any():
+        # one comparison passes every valid command (NaN fails it); the reasons only on failure
+        if not ((np.abs(both) <= self._qdq_lim).all() and math.isfinite(t_target)):
+            if not (np.isfinite(both).all() and math.isfinite(t_target)):
+                return CommandResult(False, "nan")
             return CommandResult(False, "beyond_limits")
         if t_target <= self.t:
             return CommandResult(False, "stale")
@@ -339,18 +366,15 @@ class AirHockeySim:
         Returns:
             The referee's events of these steps (also kept for :meth:`observe`).
         """
-        m, d, ctl = self.model, self.data, self._ctl
-        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-        before, after = ctl.before_step, ctl.after_step
-        dt, n_agent = self._dt, self._n_agent
+        advance, n_agent = self._ctl.advance, self._n_agent
         k = self._steps
+        n = int(n)
         events: list[GameEvent] = []
-        for _ in range(int(n)):
-            step1(m, d)
-            before(k * dt)
-            step2(m, d)
-            after()
-            k += 1
+        while n > 0:
+            run = min(n, n_agent - k % n_agent)  # up to the next agent tick
+            advance(k, run)
+            k += run
+            n -= run
             if k % n_agent == 0:
                 self._steps = k
                 events.extend(self._agent_tick())
@@ -432,50 +456,57 @@ class AirHockeySim:
         when the sim steps)."""
         if self._checks_step != self._steps:
             self._refresh(full=False)
-            dq_f = self._ctl.dq_filtered()
-            self._checks = {name: self._check_state(i, dq_f) for i, name in enumerate(self.ROBOTS)}
+            d = self.data
+            n_rob = len(self.ROBOTS)
+            # EE, wrist, elbow of both robots in one go
+            np.take(self._site_xpos_flat, self._ee_flat, out=self._pts_ee)
+            np.take(self._xpos_flat, self._link_flat, out=self._pts_link)
+            # fresh arrays each time (the referee and observe read views of them)
+            pts = np.matmul(self._pts.reshape(-1, 1, 3), self._pts_rot).reshape(-1, 3)
+            pts -= self._pts_off
+            ee = pts[:n_rob]
+            links = pts[n_rob:].reshape(n_rob, 2, 3)
+            q = d.qpos[self._arm_q_idx].reshape(n_rob, N_ARM)
+            dq = self._ctl.dq_filtered()[self._arm_v_idx].reshape(n_rob, N_ARM)
+            self._check_arrays = (q, dq, pts)
+            self._checks = {
+                name: RobotCheckState(q=q[i], dq=dq[i], ee_pos_base=ee[i],
+                                      wrist_pos_base=links[i, 0], elbow_pos_base=links[i, 1])
+                for i, name in enumerate(self.ROBOTS)
+            }
             self._checks_step = self._steps
         return self._checks
-
-    def _check_state(self, i: int, dq_filt: np.ndarray) -> RobotCheckState:
-        r = self.index.robots[i]
-        d = self.data
-        # EE, wrist, elbow in one go: rows of (p_world - base) @ R = R^T (p_world - base)
-        pts = self._pts
-        pts[0] = d.site_xpos[r.ee_site]
-        pts[1:] = d.xpos[self._wrist_elbow[i]]
-        pts -= self._base_pos[i]
-        base = pts @ self._base_rot[i]
-        return RobotCheckState(
-            q=d.qpos[self._arm_q[i]].copy(),
-            dq=dq_filt[self._arm_v[i]].copy(),
-            ee_pos_base=base[0],
-            wrist_pos_base=base[1],
-            elbow_pos_base=base[2],
-        )
 
     def observe(self) -> SimObservation:
         """The current state; ``events`` are those since the previous call."""
         self._refresh()
-        d = self.data
-        checks = self._check_states()
+        m, d = self.model, self.data
+        n_rob = len(self.ROBOTS)
+        # one fresh array per quantity for both robots; each RobotObs gets views of them
+        self._check_states()
+        q, dq, pts = (a.copy() for a in self._check_arrays)
+        ee = pts[:n_rob]
+        links = pts[n_rob:].reshape(n_rob, 2, 3)
+        q_true = d.qpos[self._arm_q_idx].reshape(n_rob, N_ARM)
+        dq_true = d.qvel[self._arm_v_idx].reshape(n_rob, N_ARM)
+        tau = d.actuator_force[self._arm_u_idx].reshape(n_rob, N_ARM)
+        mallet_pos = d.site_xpos[self._mallet_sites]
+        vel6 = np.empty((n_rob, 6))
+        site = mujoco.mjtObj.mjOBJ_SITE
         robots = {}
         for i, name in enumerate(self.ROBOTS):
-            r = self.index.robots[i]
-            chk = checks[name]
-            mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, r.mallet_site,
-                                     self._vel6, 0)
+            mujoco.mj_objectVelocity(m, d, site, int(self._mallet_sites[i]), vel6[i], 0)
             robots[name] = RobotObs(
-                q=chk.q.copy(),
-                dq=chk.dq.copy(),
-                q_true=d.qpos[self._arm_q[i]].copy(),
-                dq_true=d.qvel[self._arm_v[i]].copy(),
-                tau=self._ctl.arm_torque(i),
-                ee_pos_base=chk.ee_pos_base.copy(),
-                wrist_pos_base=chk.wrist_pos_base.copy(),
-                elbow_pos_base=chk.elbow_pos_base.copy(),
-                mallet_pos_table=d.site_xpos[r.mallet_site].copy(),
-                mallet_vel_table=self._vel6[3:6].copy(),
+                q=q[i],
+                dq=dq[i],
+                q_true=q_true[i],
+                dq_true=dq_true[i],
+                tau=tau[i],
+                ee_pos_base=ee[i],
+                wrist_pos_base=links[i, 0],
+                elbow_pos_base=links[i, 1],
+                mallet_pos_table=mallet_pos[i],
+                mallet_vel_table=vel6[i, 3:6],
             )
         events, self._pending = self._pending, []
         return SimObservation(

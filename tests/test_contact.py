@@ -107,7 +107,7 @@ def test_shot_contact_geometry_timing_and_commitment(planners: ModalContactPlann
     assert np.linalg.norm(d) == pytest.approx(R, abs=1e-9)
     assert math.atan2(d[1], d[0]) == pytest.approx(plan.angle, abs=1e-9)
     v = np.linalg.norm(plan.mallet_vel)
-    assert v == pytest.approx(SPEED.max_speed(plan.mallet_pos, plan.angle), rel=1e-9)
+    assert v == pytest.approx(CP.shoot.speed_fraction * SPEED.max_speed(plan.mallet_pos, plan.angle), rel=1e-9)
     np.testing.assert_allclose(plan.mallet_vel / v, d / R, atol=1e-9)  # moving through the puck centre
     assert BOX.contains(plan.mallet_pos)
     assert 0.0 <= plan.p_goal <= 1.0 and plan.expected_speed >= 0.0
@@ -206,3 +206,70 @@ def test_no_plan_is_outside_the_table_or_carries_nan(planners: ModalContactPlann
         assert BOX.contains(plan.mallet_pos)
         assert plan.t_contact >= 1.0
         assert abs(plan.mallet_pos[1]) <= ROBOT.ee_y_abs_max_base and plan.mallet_pos[0] >= ROBOT.ee_x_min_base
+
+
+def test_a_close_contact_is_held_and_follows_the_puck_then_released() -> None:
+    shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), CP.shoot, CP.common, TABLE, ROBOT)
+    plan = shoot.plan(belief([1.0, 0.1, 0.0, 0.0]), HOME, 0.0)
+    assert plan.valid, plan.reason
+    t = plan.t_contact - 0.5 * CP.common.lock_time  # inside the lock window
+    # the puck drifts 5 mm sideways: same time, angle and velocity, the point moves with it
+    held = shoot.plan(belief([1.0, 0.105, 0.0, 0.0], t=t), HOME, t)
+    assert held.valid and held.reason.startswith("held: ")
+    assert held.t_contact == plan.t_contact and held.angle == plan.angle
+    np.testing.assert_allclose(held.mallet_vel, plan.mallet_vel)
+    np.testing.assert_allclose(held.mallet_pos - plan.mallet_pos, [0.0, 0.005], atol=1e-12)
+    np.testing.assert_allclose(held.puck_pos, [1.0, 0.105], atol=1e-12)
+    # after the contact time it is kept for the follow-through, then replanned
+    t_after = plan.t_contact + 0.5 * CP.common.follow_through
+    assert shoot.plan(belief([1.0, 0.105, 0.0, 0.0], t=t_after), HOME, t_after).t_contact == plan.t_contact
+    t_late = plan.t_contact + 2.0 * CP.common.follow_through
+    assert shoot.plan(belief([1.0, 0.105, 0.0, 0.0], t=t_late), HOME, t_late).t_contact > plan.t_contact
+    # a puck that moved beyond the tolerance (it was hit early, or the prediction jumped) is replanned
+    shoot.reset()
+    plan = shoot.plan(belief([1.0, 0.1, 0.0, 0.0]), HOME, 0.0)
+    t = plan.t_contact - 0.5 * CP.common.lock_time
+    moved = shoot.plan(belief([1.0, 0.1 + 3.0 * CP.common.lock_tolerance, 0.0, 0.0], t=t), HOME, t)
+    assert not moved.reason.startswith("held: ")
+
+
+def test_shots_aim_past_the_opponents_mallet() -> None:
+    cp = replace(CP, opponent=replace(CP.opponent, enabled=True))
+    planners = ModalContactPlanner.from_params(MODEL, SPEED, ShootingPlanner.from_params(SP), cp, TABLE, ROBOT)
+    b = belief([1.0, 0.0, 0.0, 0.0])
+    planners.reset()
+    free = planners.plan(Mode.SHOOT, b, HOME, 0.0)
+    assert free.valid and abs(free.angle) < math.radians(5.0), free.reason  # straight at the goal
+    # the opponent's mallet parked on that line in front of its goal
+    planners.reset()
+    for k in range(8):
+        planners.observe_opponent(-0.14 + 0.02 * k, np.array([2.2, 0.0]))
+    blocked = planners.plan(Mode.SHOOT, b, HOME, 0.0)
+    assert blocked.valid, blocked.reason
+    d = np.array([math.cos(blocked.angle), math.sin(blocked.angle)])
+    rel = np.array([2.2, 0.0]) - b.mean[:2]
+    off_line = abs(d[0] * rel[1] - d[1] * rel[0])
+    assert off_line > R + CP.opponent.clearance  # the chosen path clears the mallet
+
+
+def test_min_time_double_integrator_matches_a_brute_force_search() -> None:
+    from airli_ros.core.contact import min_time_double_integrator
+
+    rng = np.random.default_rng(5)
+    a_max = 4.0
+    for _ in range(40):
+        x0, v0, x1, v1 = rng.uniform(-0.5, 0.5), rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)
+        t_opt = float(min_time_double_integrator(x0, v0, np.array([x1]), np.array([v1]), a_max)[0])
+        # any bang-bang profile +a then -a (or the reverse) of total time T reaches (x1, v1) only for T >= t_opt
+        best = math.inf
+        for sign in (1.0, -1.0):
+            for t1 in np.linspace(0.0, 3.0, 3001):
+                vs = v0 + sign * a_max * t1
+                t2 = (vs - v1) / (sign * a_max)
+                if t2 < 0:
+                    continue
+                x = x0 + v0 * t1 + 0.5 * sign * a_max * t1**2 + vs * t2 - 0.5 * sign * a_max * t2**2
+                if abs(x - x1) < 2e-3:
+                    best = min(best, t1 + t2)
+        assert t_opt == pytest.approx(best, abs=5e-3)
+    assert min_time_double_integrator(0.0, 0.0, np.array([1.0]), np.array([0.0]), 1.0)[0] == pytest.approx(2.0)

@@ -272,7 +272,8 @@ def settle_at_home(loop: Loop, mpc: FakeMpc, seconds: float) -> None:
 
 # ------------------------------------------------------------------------- tests
 GARBAGE = ("valid", "valid", "valid", "nan", "inf", "huge_pos", "huge_vel", "huge_acc", "frame",
-           "future", "old", "brake", "edge", "far", "js_names", "js_size", "js_nan")
+           "future", "old", "brake", "edge", "far", "js_names", "js_size", "js_nan", "js_future",
+           "js_jump")
 
 
 def test_commands_stay_within_limits_for_garbage_references() -> None:
@@ -321,6 +322,12 @@ def test_commands_stay_within_limits_for_garbage_references() -> None:
                     loop.publish_js(t, names=tuple(reversed(names))[:6] + ("bogus",))
                 elif kind == "js_size":
                     loop.publish_js(t, q=loop.q[:6])
+                elif kind == "js_jump":  # a plausible-looking state 0.3 rad off: never steers the arm
+                    loop.publish_js(t - 0.001, q=loop.q + 0.3 * rng.choice([-1.0, 1.0], 7))
+                    loop.publish_js(t)
+                elif kind == "js_future":  # far ahead, then the real one: it must still count
+                    loop.publish_js(t + 10.0)
+                    loop.publish_js(t)
                 else:
                     loop.publish_js(t, q=np.full(7, math.nan))
                 return
@@ -341,7 +348,8 @@ def test_commands_stay_within_limits_for_garbage_references() -> None:
                          ("huge_acc", "reference/acceleration"), ("frame", "reference/frame"),
                          ("future", "reference/future"), ("far", "reference/far"),
                          ("js_names", "joint_state/names"),
-                         ("js_size", "joint_state/names"), ("js_nan", "joint_state/nan")):
+                         ("js_size", "joint_state/names"), ("js_nan", "joint_state/nan"),
+                         ("js_future", "joint_state/future"), ("js_jump", "joint_state/jump")):
         assert kinds.count(kind) > 0 and c.get(f"bad_messages/{reason}", 0) > 0, kind
     assert c["status/brake_bad_reference"] > 0 and c["brake/no_joint_state"] > 0
     assert c["status/ok"] > 0.1 * n  # the good references (3 in 17) are tracked
@@ -354,8 +362,8 @@ def test_watchdog_brakes_within_100_ms_of_the_last_reference() -> None:
     with Loop() as loop:
         mpc = FakeMpc(loop)
         settle_at_home(loop, mpc, 1.0)
-        mpc.target = ContactTarget(np.array([1.05, 0.25]), np.array([1.2, 1.2]), loop.t + 0.6)
-        for _ in range(18):  # into the stroke, moving fast
+        mpc.target = ContactTarget(np.array([1.05, 0.25]), np.array([1.0, 1.0]), loop.t + 0.6)
+        for _ in range(24):  # into the stroke, moving fast
             loop.step(mpc)
         t_last = mpc.last_sent_t  # the node received it at this ROS time
         cmds: list[tuple[float, JointTrajectory]] = []

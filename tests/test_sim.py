@@ -223,3 +223,51 @@ def test_every_rejection_reason_is_documented(sim: AirHockeySim) -> None:
     seen = {reason for counts in sim.reject_counts.values() for reason in counts}
     assert seen == {"not_external", "wrong_length"}
     assert seen <= set(REJECT_REASONS)
+
+
+def _violations_reference(state, robot) -> tuple[str, ...]:
+    """The constraint checks written with numpy, as DESIGN.md section 3 states them."""
+    ee = np.asarray(state.ee_pos_base, dtype=float)
+    out = []
+    if not (ee[0] >= robot.ee_x_min_base and abs(ee[1]) <= robot.ee_y_abs_max_base
+            and abs(ee[2] - robot.ee_z_base) <= robot.ee_z_tol):
+        out.append("ee_position")
+    if not (state.wrist_pos_base[2] >= robot.link_z_min_base
+            and state.elbow_pos_base[2] >= robot.link_z_min_base):
+        out.append("wrist_elbow")
+    if not np.all(np.abs(state.q) <= robot.limit_fraction * robot.q_max):
+        out.append("joint_position")
+    if not np.all(np.abs(state.dq) <= robot.limit_fraction * robot.dq_max):
+        out.append("joint_velocity")
+    return tuple(out)
+
+
+def test_referee_fast_checks_equal_the_numpy_formula(sim: AirHockeySim) -> None:
+    """Random states about every bound (some on it, some NaN): same verdicts."""
+    from sim_bridge.referee import RobotCheckState, constraint_violations
+
+    rng = np.random.default_rng(4)
+    rb = sim.robot
+    q_lim = rb.limit_fraction * rb.q_max
+    dq_lim = rb.limit_fraction * rb.dq_max
+    seen: set[tuple[str, ...]] = set()
+
+    def near(bound: np.ndarray | float, shape: tuple[int, ...] = ()) -> np.ndarray:
+        """Inside, on or just beyond +-bound; 2 % NaN."""
+        v = np.asarray(bound) * rng.choice([0.5, 0.999, 1.0, 1.001], size=shape)
+        return np.where(rng.random(shape) < 0.02, np.nan, v) * rng.choice([-1, 1], size=shape)
+
+    for _ in range(2000):
+        state = RobotCheckState(
+            q=near(q_lim, (7,)),
+            dq=near(dq_lim, (7,)),
+            ee_pos_base=np.array([rb.ee_x_min_base + rng.choice([-1e-4, 0.0, 0.1]),
+                                  float(near(rb.ee_y_abs_max_base)),
+                                  rb.ee_z_base + float(near(rb.ee_z_tol))]),
+            wrist_pos_base=np.array([0.3, 0.0, rb.link_z_min_base + rng.choice([-1e-4, 0.0, 0.3])]),
+            elbow_pos_base=np.array([0.2, 0.0, rb.link_z_min_base + rng.choice([-1e-4, 0.0, 0.4])]),
+        )
+        got = constraint_violations(state, rb)
+        assert got == _violations_reference(state, rb)
+        seen.add(got)
+    assert len(seen) >= 12  # most combinations of the four types occurred

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim_bridge.sim import AirHockeySim, JointCommand
+from sim_bridge.sim import load_sim_config, AirHockeySim, JointCommand
 
 TASK = "prepare"   # puck at rest beside our half, iiwa_2 holds home
 
@@ -84,7 +84,7 @@ def test_robots_hold_home_without_drift(sim: AirHockeySim) -> None:
         assert np.max(np.abs(obs.robots[name].dq_true)) < 1e-5
 
 
-def test_cubic_reaches_the_command_and_then_holds(sim: AirHockeySim) -> None:
+def test_cubic_reaches_the_command_then_runs_out_to_rest_and_holds(sim: AirHockeySim) -> None:
     sim.reset(TASK, 0)
     sim.step_physics(20)
     t0 = sim.t
@@ -99,12 +99,19 @@ def test_cubic_reaches_the_command_and_then_holds(sim: AirHockeySim) -> None:
     qe, ve = sim.desired("iiwa_1")
     np.testing.assert_allclose(qe, q1, atol=1e-10)
     np.testing.assert_allclose(ve, dq1, atol=1e-8)
+    # no next command (it is late): constant deceleration to rest, then a hold there
+    decel = np.asarray(load_sim_config().controller.run_out_decel)
+    T = float(np.max(np.abs(dq1) / decel))
+    q_rest = q1 + 0.5 * T * dq1
     sim.step_physics(5)
+    _, vm = sim.desired("iiwa_1")
+    np.testing.assert_allclose(vm, dq1 * (1.0 - 0.005 / T), atol=1e-8)  # slowing down, not stopped
+    sim.step_physics(int(np.ceil(T / 0.001)) + 5)
     qh, vh = sim.desired("iiwa_1")
-    np.testing.assert_allclose(qh, q1, atol=1e-10)      # holds the last target ...
+    np.testing.assert_allclose(qh, q_rest, atol=1e-10)  # holds where it came to rest ...
     np.testing.assert_array_equal(vh, np.zeros(7))      # ... at zero velocity
     sim.step_physics(1000)
-    np.testing.assert_allclose(sim.observe().robots["iiwa_1"].q, q1, atol=1e-4)
+    np.testing.assert_allclose(sim.observe().robots["iiwa_1"].q, q_rest, atol=1e-4)
 
 
 def test_smooth_trajectory_is_tracked_within_bounds(sim: AirHockeySim) -> None:
@@ -195,3 +202,66 @@ def test_mallet_stays_parallel_and_at_table_height_while_moving(sim: AirHockeySi
     assert max(speeds) > 0.7           # it really moved fast
     assert max(tilts) < 2.0
     assert max(abs(h) for h in heights) < 0.005  # face on the surface (table z = 0)
+
+
+def test_fast_loop_equals_the_per_step_law() -> None:
+    """``advance`` (tabulated cubic, fused loop) gives the states of the written-out law.
+
+    Two sims from the same start: one runs ``advance`` per agent period, the other
+    ``mj_step1``, ``before_step``, ``mj_step2``, ``after_step`` per step. Both robots
+    get the same 50 Hz commands, a gap of three periods (hold switch), and a move
+    home that ends between two ticks.
+    """
+    fast, ref = AirHockeySim(), AirHockeySim()
+    traj = [_joint_trajectory(fast, seed=s, fraction=0.6) for s in (7, 8)]
+    for s in (fast, ref):
+        s.reset(TASK, 0)
+    dt = fast.model.opt.timestep
+    k = 0
+    worst_q = worst_ctrl = worst_dq = 0.0
+    for tick in range(60):
+        t = k * dt
+        for s in (fast, ref):
+            ctl = s._ctl
+            if tick < 30 and not 20 <= tick < 23:
+                for i in range(2):
+                    q, dq = traj[i](t + 0.02)
+                    ctl.set_target(i, q, dq, t + 0.02, t)
+            elif tick == 30:
+                ctl.move_to(0, s.robot.q_home_array, t, 0.4375)  # ends mid-period
+        fast._ctl.advance(k, 20)
+        for j in range(20):
+            mujoco.mj_step1(ref.model, ref.data)
+            ref._ctl.before_step((k + j) * dt)
+            mujoco.mj_step2(ref.model, ref.data)
+            ref._ctl.after_step()
+        k += 20
+        worst_q = max(worst_q, float(np.max(np.abs(fast.data.qpos - ref.data.qpos))))
+        worst_ctrl = max(worst_ctrl, float(np.max(np.abs(fast.data.ctrl - ref.data.ctrl))))
+        worst_dq = max(worst_dq, float(np.max(np.abs(fast._ctl.dq_filtered()
+                                                      - ref._ctl.dq_filtered()))))
+    assert worst_q < 1e-10
+    assert worst_ctrl < 1e-10
+    assert worst_dq < 1e-8
+    assert fast._ctl.segment_end(0) == -math.inf  # the move home ended and holds
+    moved = np.max(np.abs(fast.data.qpos[:3 + 7] - ref.data.qpos[:3 + 7]))
+    assert moved < 1e-10
+
+
+@pytest.mark.parametrize("n", [1, 7, 20, 33])
+def test_advance_in_pieces_equals_one_run(n: int) -> None:
+    """Splitting a run of steps into pieces of any length changes nothing (bit-identical)."""
+    one, pieces = AirHockeySim(), AirHockeySim()
+    traj = _joint_trajectory(one, seed=2, fraction=0.5)
+    for s in (one, pieces):
+        s.reset(TASK, 0)
+        q, dq = traj(0.1)
+        s._ctl.set_target(0, q, dq, 0.1, 0.0)  # a 100 ms segment: ends inside the run
+    one._ctl.advance(0, 140)
+    k = 0
+    while k < 140:
+        m = min(n, 140 - k)
+        pieces._ctl.advance(k, m)
+        k += m
+    np.testing.assert_array_equal(one.data.qpos, pieces.data.qpos)
+    np.testing.assert_array_equal(one._ctl.dq_filtered(), pieces._ctl.dq_filtered())

@@ -26,6 +26,9 @@ from airli_ros.core.speed_map import (
 ROBOT = load_robot()
 KIN = IiwaKinematics(ROBOT)
 DQ_LIM = 0.95 * ROBOT.dq_max
+MAP_CFG = load_section(SpeedMapConfig, "control", "speed_map")
+# the committed map allows what the joint QP allows (0.95 dq_max minus its dq_margin)
+MAP_DQ_LIM = MAP_CFG.velocity_fraction * ROBOT.dq_max - MAP_CFG.velocity_margin
 POSTURE = np.asarray(load_section(JointQpConfig, "control", "joint_qp").q_posture)
 
 
@@ -168,7 +171,7 @@ def test_committed_map_is_small_consistent_and_names_its_command(smap: SpeedMap)
     assert (smap.x.size, smap.y.size, smap.n_angles) == (cfg.nx, cfg.ny, cfg.n_angles)
     # the hit region is reachable, fast sideways and slower radially; mirror symmetry in y
     centre = np.array([1.06, 0.0])
-    assert 1.2 < smap.max_speed(centre, 0.0) < 1.8
+    assert 1.0 < smap.max_speed(centre, 0.0) < 1.8
     assert smap.max_speed(centre, math.pi / 2) > 3.0
     assert smap.reachable[smap.x < 1.3].all()
     rng = np.random.default_rng(4)
@@ -178,5 +181,12 @@ def test_committed_map_is_small_consistent_and_names_its_command(smap: SpeedMap)
     # grid points hold the LP value at the stored configuration
     for ix, iy in [(5, 3), (17, 15), (25, 28)]:
         q = smap.q[ix, iy].astype(float)
-        s, _ = max_speed_lp(KIN.ee_jacobian(q), np.array([1.0, 0.0]), DQ_LIM)
+        s, _ = max_speed_lp(KIN.ee_jacobian(q), np.array([1.0, 0.0]), MAP_DQ_LIM)
         assert smap.max_speed([smap.x[ix], smap.y[iy]], 0.0) == pytest.approx(s, rel=1e-5)
+
+
+def test_map_margin_is_the_joint_qp_margin() -> None:
+    qp = load_section(JointQpConfig, "control", "joint_qp")
+    assert MAP_CFG.velocity_fraction == pytest.approx(ROBOT.limit_fraction)
+    assert MAP_CFG.velocity_margin == pytest.approx(qp.dq_margin), (
+        "control.yaml: speed_map.velocity_margin must equal joint_qp.dq_margin (then rebuild the map)")

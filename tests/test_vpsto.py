@@ -288,3 +288,18 @@ def test_feasibility_flag_separates_easy_and_impossible_contacts(mpc_parts: tupl
     res = mpc.plan(start, np.zeros(2), hard, 0.0)
     assert not res.feasible
     assert res.timing_error > 0.0 or res.velocity_error > mpc.config.feasible_vel_tol or res.braking
+
+
+def test_a_hit_follows_through_at_its_contact_velocity_then_brakes(mpc_parts: tuple) -> None:
+    mpc = make_mpc(mpc_parts, seed=2)
+    c_pos = np.array([1.05, 0.12])
+    v_c = 0.8 * mpc.speed_map.max_speed(c_pos, 0.0) * np.array([1.0, 0.0])
+    contact = ContactTarget(c_pos, v_c, 0.64)
+    ticks, _ = _follow_reference(mpc, np.array([0.8, 0.1]), contact, 0.0, mpc.config.dt)
+    after = [(t, res) for t, res, _ in ticks if t >= contact.t]
+    follow = [res for t, res in after if t - contact.t < mpc.config.follow_through - 1e-9]
+    assert follow and all(r.status is MpcStatus.FOLLOW_THROUGH for r in follow)
+    for r in follow:  # on along the contact velocity, not braking
+        assert np.linalg.norm(r.reference.vel - v_c) / np.linalg.norm(v_c) < 0.1
+    later = [res for t, res in after if t - contact.t >= mpc.config.follow_through + 1e-9]
+    assert later and all(r.status is MpcStatus.BRAKING_PAST_CONTACT for r in later)

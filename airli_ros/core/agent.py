@@ -24,7 +24,7 @@ from airli_ros.core.puck_dynamics import MalletState, PuckModel
 from airli_ros.core.puck_ekf import Belief, PuckEKF, load_estimator_config
 from airli_ros.core.vpsto import ContactTarget, MalletMPC, MpcConfig, MpcResult
 
-__all__ = ["AgentConfig", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
+__all__ = ["AgentConfig", "shoot_allowed", "task_mode", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
            "AgentObs", "AgentStep", "Agent", "AgentPlayer", "load_agent_config", "make_puck_model",
            "mallet_state"]
 
@@ -39,12 +39,36 @@ class AgentConfig:
     use_shooting_model: bool = param(True)
     shoot_in_defend: bool = param(False, doc="defend task: SHOOT plans (False: a SHOOT mode goes home)")
     shoot_in_prepare: bool = param(False, doc="prepare task: SHOOT plans (False: a SHOOT mode goes home)")
+    prepare_in_defend: bool = param(True, doc="defend task: PREPARE plans (False: a PREPARE mode goes home)")
     planner_max_substep: float = param(0.08, unit="s", lo=1e-4, hi=0.1,
                                        doc="sub-step of the contact planners' own puck model")
 
 
 def load_agent_config(path: str | Path = "agent") -> AgentConfig:
     return load_section(AgentConfig, path)
+
+
+def shoot_allowed(config: AgentConfig, task: str | None) -> bool:
+    """Whether SHOOT plans are made in ``task`` (the agent and the mode selector node ask this).
+
+    In the defend and prepare tasks a shot fails the task (the puck must end in our
+    half), so they shoot only when ``shoot_in_defend`` / ``shoot_in_prepare`` say so.
+    """
+    return {"defend": config.shoot_in_defend, "prepare": config.shoot_in_prepare}.get(task or "", True)
+
+
+def task_mode(config: AgentConfig, task: str | None, mode: Mode) -> Mode:
+    """The mode the contact planner plans for in ``task`` (the agent and the node ask this).
+
+    A SHOOT the task does not allow (:func:`shoot_allowed`), and a PREPARE in the defend
+    task unless ``prepare_in_defend``, go HOME: once the puck is stopped in our half a
+    defend episode is won by leaving it there.
+    """
+    if mode == Mode.SHOOT and not shoot_allowed(config, task):
+        return Mode.HOME
+    if mode == Mode.PREPARE and task == "defend" and not config.prepare_in_defend:
+        return Mode.HOME
+    return mode
 
 
 def make_puck_model(kind: str, table: TableGeometry) -> PuckModel:
@@ -201,7 +225,7 @@ class Agent:
         self.counters = AgentCounters()
         self._home = np.array(stack.config.home_xy, dtype=float)
         self._last_step: AgentStep | None = None
-        self._shoot = True
+        self._task: str | None = None
 
     def set_task(self, task: str | None) -> None:
         """The episode's task (``hit`` | ``defend`` | ``prepare`` | ``match`` | None).
@@ -210,8 +234,7 @@ class Agent:
         our half), so SHOOT plans are made there only when ``shoot_in_defend`` /
         ``shoot_in_prepare`` say so; otherwise a SHOOT mode sends the mallet home.
         """
-        cfg = self.s.config
-        self._shoot = {"defend": cfg.shoot_in_defend, "prepare": cfg.shoot_in_prepare}.get(task or "", True)
+        self._task = task
 
     @classmethod
     def from_params(cls, seed: int = 0) -> Agent:
@@ -221,6 +244,7 @@ class Agent:
         """Forget all state (new episode) at time ``t``."""
         self.s.ekf.reset()
         self.s.selector.reset(t)
+        self.s.planner.reset()
         self.s.mpc.reset()
         self.s.qp.reset()
         self.counters = AgentCounters()
@@ -236,11 +260,14 @@ class Agent:
             s.ekf.update(obs.puck_stamp, np.asarray(obs.puck_pos, dtype=float)[:2], mallet=mallet,
                          t_now=t)
         belief = s.ekf.belief_at(t, mallet)
+        if obs.opponent_mallet is not None:
+            s.planner.observe_opponent(obs.puck_stamp if math.isfinite(obs.puck_stamp) else t,
+                                       obs.opponent_mallet)
         decision = s.selector.update(ModeInput(t=t, puck_valid=belief.valid, puck_stamp=belief.t,
                                                puck_pos=belief.mean[:2], puck_vel=belief.mean[2:]))
         self.counters.by_mode[decision.mode.name] += 1
         m_now = mallet if mallet is not None else MalletState(self._home.copy(), np.zeros(2))
-        plan_mode = Mode.HOME if (decision.mode == Mode.SHOOT and not self._shoot) else decision.mode
+        plan_mode = task_mode(s.config, self._task, decision.mode)
         plan = s.planner.plan(plan_mode, belief, m_now, t)
         if plan.valid:
             res = s.mpc.plan(m_now.pos, m_now.vel,

@@ -32,7 +32,7 @@ bounds). Nothing here raises after construction.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -41,6 +41,7 @@ import numpy as np
 from airli_ros.core.errors import ConfigError
 from airli_ros.core.geometry import RobotParams, TableGeometry, load_robot, load_table
 from airli_ros.core.modes import Mode
+from airli_ros.core.opponent_model import OpponentParams, OpponentTracker, blocking_energy
 from airli_ros.core.params import load_section, param
 from airli_ros.core.puck_dynamics import MalletState, PuckModel
 from airli_ros.core.shooting import (
@@ -66,6 +67,7 @@ __all__ = [
     "PreparePlanner",
     "ModalContactPlanner",
     "prepare_target_velocity",
+    "min_time_double_integrator",
 ]
 
 
@@ -84,6 +86,17 @@ class CommonContactParams:
     commit_min: float = param(0.04, unit="s", lo=0.0, hi=1.0,
                               doc="keep the previous contact time while it is at least this far ahead")
     mallet_margin: float = param(0.005, unit="m", lo=0.0, hi=0.2, doc="kept inside the mallet box")
+    reach_accel: float = param(0.0, unit="m/s^2", lo=0.0, hi=100.0,
+                               doc="> 0: a contact state must also be reachable with this acceleration "
+                                   "(time-optimal per axis, from the mallet's state); 0: position only")
+    reach_time_fraction: float = param(0.8, unit="-", lo=0.1, hi=1.0,
+                                       doc="... within this fraction of the time left")
+    lock_time: float = param(0.12, unit="s", lo=0.0, hi=1.0,
+                             doc="a valid plan whose contact is closer than this is held unchanged")
+    lock_tolerance: float = param(0.02, unit="m", lo=0.0, hi=0.5,
+                                  doc="... while the puck still arrives within this of the planned point")
+    follow_through: float = param(0.04, unit="s", lo=0.0, hi=0.5,
+                                  doc="... and for this long after the contact time")
 
 
 @dataclass(frozen=True)
@@ -96,6 +109,8 @@ class ShootContactParams:
     x_max: float = param(1.40, unit="m", lo=0.0, hi=3.0)
     y_abs_max: float = param(0.42, unit="m", lo=0.0, hi=1.0)
     speed_max: float = param(0.8, unit="m/s", lo=0.0, hi=10.0, doc="puck faster than this is not shot")
+    speed_fraction: float = param(1.0, unit="-", lo=0.1, hi=1.0,
+                                  doc="mallet speed at the contact, fraction of the speed bound")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min:
@@ -177,6 +192,7 @@ class ContactParams:
     shoot: ShootContactParams = field(default_factory=ShootContactParams)
     defend: DefendParams = field(default_factory=DefendParams)
     prepare: PrepareParams = field(default_factory=PrepareParams)
+    opponent: OpponentParams = field(default_factory=OpponentParams)
 
 
 def load_contact_params(path: str | Path = "contact") -> ContactParams:
@@ -251,6 +267,31 @@ class ContactPlanner(Protocol):
 # ----------------------------------------------------------------------------- shared
 
 
+def min_time_double_integrator(x0: float | np.ndarray, v0: float | np.ndarray, x1: np.ndarray,
+                               v1: np.ndarray, a_max: float) -> np.ndarray:
+    """Shortest time [s] from (x0, v0) to (x1, v1) of x'' = u, |u| <= a_max (bang-bang).
+
+    Two profiles reach the end state: full acceleration then full braking (peak speed
+    ``vp``, ``vp^2 = (v0^2 + v1^2) / 2 + a d``) or the reverse (``vm^2 = (v0^2 + v1^2) / 2
+    - a d``); each is valid when its peak is beyond both end speeds, and the faster
+    valid one is the answer. Elementwise over arrays; ``inf`` when ``a_max`` is 0.
+    """
+    x1 = np.asarray(x1, dtype=float)
+    v1 = np.asarray(v1, dtype=float)
+    if a_max <= 0.0:
+        return np.full(np.broadcast(x1, v1).shape, np.inf)
+    d = x1 - x0
+    mean_sq = 0.5 * (np.asarray(v0, dtype=float) ** 2 + v1**2)
+    sq_up = mean_sq + a_max * d
+    sq_down = mean_sq - a_max * d
+    vp = np.sqrt(np.maximum(sq_up, 0.0))
+    vm = -np.sqrt(np.maximum(sq_down, 0.0))
+    t_up = np.where((sq_up >= 0.0) & (vp >= np.maximum(v0, v1) - 1e-9), (2.0 * vp - v0 - v1) / a_max, np.inf)
+    t_down = np.where((sq_down >= 0.0) & (vm <= np.minimum(v0, v1) + 1e-9),
+                      (v0 + v1 - 2.0 * vm) / a_max, np.inf)
+    return np.minimum(t_up, t_down)
+
+
 @dataclass(frozen=True)
 class _Path:
     """Predicted puck path from the belief (mean), times absolute."""
@@ -281,6 +322,50 @@ class _Base:
     def reset(self) -> None:
         """Forget the previous plan (contact-time commitment)."""
         self._previous = None
+
+    def plan(self, puck_belief: PuckBelief, robot_state: MalletState, t: float) -> ContactPlan:
+        """See the module docstring; never raises."""
+        try:
+            plan = self._held_plan(puck_belief, robot_state, t)
+            if plan is None:
+                plan = self._plan(puck_belief, robot_state, t)
+        except Exception as exc:  # noqa: BLE001 - the control loop must not raise
+            plan = ContactPlan.invalid(self.mode, t, f"internal error: {type(exc).__name__}: {exc}")
+        plan = self._finite_plan(plan)
+        self._previous = plan if plan.valid else None
+        return plan
+
+    def _plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan:  # pragma: no cover
+        raise NotImplementedError
+
+    def _held_plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan | None:
+        """The previous plan, unchanged, in the last ``lock_time`` before its contact.
+
+        Replanning in the last ticks moves the contact time or point while the mallet is
+        already accelerating into it; the strike is held instead, as long as the puck
+        (belief mean, straight slide) still arrives within ``lock_tolerance`` of the
+        planned point, and for ``follow_through`` after the contact time.
+        """
+        prev = self._previous
+        c = self.common
+        if prev is None or not prev.valid:
+            return None
+        to_go = prev.t_contact - t
+        if not -c.follow_through <= to_go < c.lock_time or self._check(belief, mallet, t):
+            return None
+        held = prev.reason if prev.reason.startswith("held: ") else f"held: {prev.reason}"
+        if to_go < 0.0:
+            return replace(prev, reason=held)
+        mean = np.asarray(belief.mean, dtype=float).reshape(4)
+        arrival = mean[:2] + mean[2:] * (prev.t_contact - float(belief.t))
+        shift = arrival - prev.puck_pos
+        if float(np.linalg.norm(shift)) > c.lock_tolerance:
+            return None
+        # same time, normal and velocity; the point follows the latest puck prediction
+        mallet_pos = prev.mallet_pos + shift
+        if not bool(self.box.contains(mallet_pos)):
+            return replace(prev, reason=held)
+        return replace(prev, mallet_pos=mallet_pos, puck_pos=arrival, reason=held)
 
     def _check(self, belief: PuckBelief, mallet: MalletState, t: float) -> str:
         """'' when the inputs are usable, else the reason."""
@@ -356,9 +441,21 @@ class _Base:
             return float(prev.t_contact)
         return None
 
-    def _reachable(self, mallet_now: np.ndarray, targets: np.ndarray, dt_ahead: np.ndarray) -> np.ndarray:
+    def _reachable(self, mallet_now: np.ndarray, targets: np.ndarray, dt_ahead: np.ndarray,
+                   target_vel: np.ndarray | None = None, mallet_vel: np.ndarray | None = None) -> np.ndarray:
+        """Contacts the mallet can make in time: within ``reach_speed`` on average and, with
+        ``target_vel`` and ``reach_accel`` > 0, a time-optimal move to the contact state."""
+        c = self.common
         d = np.linalg.norm(targets - mallet_now[None], axis=-1)
-        return d <= self.common.reach_speed * dt_ahead + self.common.reach_slack
+        ok = d <= c.reach_speed * dt_ahead + c.reach_slack
+        if target_vel is None or c.reach_accel <= 0.0:
+            return ok
+        v0 = np.zeros(2) if mallet_vel is None else np.asarray(mallet_vel, dtype=float).reshape(2)
+        a_axis = c.reach_accel / math.sqrt(2.0)
+        t_need = np.maximum(
+            min_time_double_integrator(mallet_now[0], v0[0], targets[:, 0], target_vel[:, 0], a_axis),
+            min_time_double_integrator(mallet_now[1], v0[1], targets[:, 1], target_vel[:, 1], a_axis))
+        return ok & (t_need <= c.reach_time_fraction * dt_ahead)
 
     def _finite_plan(self, plan: ContactPlan) -> ContactPlan:
         """Last line of defence: a plan with a non-finite number or outside the box is dropped."""
@@ -392,24 +489,30 @@ class ShootContactPlanner(_Base):
 
     def __init__(self, model: PuckModel, speed: SpeedBound, shooter: ShootingPlanner,
                  params: ShootContactParams, common: CommonContactParams,
-                 table: TableGeometry, robot: RobotParams) -> None:
+                 table: TableGeometry, robot: RobotParams,
+                 opponent: OpponentTracker | None = None) -> None:
         super().__init__(model, speed, common, table, robot)
         self.shooter = shooter
         self.params = params
+        self.opponent = opponent
 
     def reset(self) -> None:
         super().reset()
         self.shooter.reset()
 
-    def plan(self, puck_belief: PuckBelief, robot_state: MalletState, t: float) -> ContactPlan:
-        """See the module docstring; never raises."""
-        try:
-            plan = self._plan(puck_belief, robot_state, t)
-        except Exception as exc:  # noqa: BLE001 - the control loop must not raise
-            plan = ContactPlan.invalid(self.mode, t, f"internal error: {type(exc).__name__}: {exc}")
-        plan = self._finite_plan(plan)
-        self._previous = plan if plan.valid else None
-        return plan
+    def _blocking(self, puck: np.ndarray, t_contact: float, t: float):  # type: ignore[no-untyped-def]
+        """Energy of the opponent's mallet on each shot angle's path (None: not used)."""
+        tracker = self.opponent
+        if tracker is None or not tracker.params.enabled or tracker.predict(t, t_contact) is None:
+            return None
+        r = self.r_contact
+
+        def extra(a: np.ndarray) -> np.ndarray:
+            pos = puck[None, :2] - r * np.stack([np.cos(a), np.sin(a)], axis=1)
+            v = np.asarray(self.speed.max_speed(pos, a), dtype=float).reshape(-1)
+            return blocking_energy(a, puck[:2], v, t_contact, t, tracker, self.table)
+
+        return extra
 
     def _plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan:
         why = self._check(belief, mallet, t)
@@ -441,10 +544,11 @@ class ShootContactPlanner(_Base):
                 return ContactPlan.invalid(self.mode, t, "puck not in the hit region within the window")
             return ContactPlan.invalid(self.mode, t, "puck unreachable within the window")
         for k in cand[:3]:
-            choice = self.shooter.plan(s[k])
+            choice = self.shooter.plan(s[k], self._blocking(s[k], float(path.t[k]), t))
             if not choice.valid:
                 continue
             pos, vel = contact_mallet_state(s[k, :2], np.array([choice.angle]), self.speed, self.table)
+            vel = p.speed_fraction * vel
             if not bool(self._reachable(mallet_now, pos, np.array([ahead[k]]))[0]):
                 continue
             if not bool(self.box.contains(pos[0])) or not np.linalg.norm(vel[0]) > 0.0:
@@ -489,19 +593,6 @@ class _Sampled(_Base):
         ang = np.arctan2(vel[:, 1], vel[:, 0])
         vmax = np.asarray(self.speed.max_speed(pos, ang), dtype=float).reshape(-1)
         return (sp <= vmax + 1e-9) | (sp <= 1e-9)
-
-    def plan(self, puck_belief: PuckBelief, robot_state: MalletState, t: float) -> ContactPlan:
-        """See the module docstring; never raises."""
-        try:
-            plan = self._plan(puck_belief, robot_state, t)
-        except Exception as exc:  # noqa: BLE001 - the control loop must not raise
-            plan = ContactPlan.invalid(self.mode, t, f"internal error: {type(exc).__name__}: {exc}")
-        plan = self._finite_plan(plan)
-        self._previous = plan if plan.valid else None
-        return plan
-
-    def _plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan:  # pragma: no cover
-        raise NotImplementedError
 
     def _times(self, path: _Path, t: float, t_min: float, t_max: float, x_min: float, x_max: float,
                n: int, mallet_now: np.ndarray) -> np.ndarray:
@@ -603,7 +694,8 @@ class DefendPlanner(_Sampled):
         k_t = np.repeat(np.arange(nt), nn * nv)
         a = np.repeat(normals.reshape(-1), nv)
         vel = np.tile(self._vel_grid, (nt * nn, 1))
-        best = self._score(path, idx, k_t, a, vel, mallet_now, t)
+        mallet_vel = np.asarray(mallet.vel, dtype=float).reshape(2)
+        best = self._score(path, idx, k_t, a, vel, mallet_now, t, mallet_vel)
         if best is None:
             return ContactPlan.invalid(self.mode, t, "no feasible defend contact")
         # local refinement around the coarse best: finer normals and mallet velocities
@@ -611,7 +703,7 @@ class DefendPlanner(_Sampled):
         a2 = np.repeat(_angle_wrap(ab + self._normal_fine), self._vel_fine.shape[0])
         v2 = np.tile(vb[None] + self._vel_fine, (self._normal_fine.size, 1))
         k2 = np.full(a2.size, kb)
-        fine = self._score(path, idx, k2, a2, v2, mallet_now, t)
+        fine = self._score(path, idx, k2, a2, v2, mallet_now, t, mallet_vel)
         if fine is not None and fine[3] < best[3]:
             best = fine
         kb, ab, vb, cost, pos, after = best
@@ -623,12 +715,13 @@ class DefendPlanner(_Sampled):
             reason=f"defend at {path.t[k] - t:.2f} s, puck after ({after[0]:.2f}, {after[1]:.2f}) m/s")
 
     def _score(self, path: _Path, idx: np.ndarray, k_t: np.ndarray, a: np.ndarray, vel: np.ndarray,
-               mallet_now: np.ndarray, t: float) -> tuple[int, float, np.ndarray, float, np.ndarray, np.ndarray] | None:
+               mallet_now: np.ndarray, t: float, mallet_vel: np.ndarray,
+               ) -> tuple[int, float, np.ndarray, float, np.ndarray, np.ndarray] | None:
         """Best feasible candidate: (time slot, normal angle, mallet vel, cost, mallet pos, puck vel after)."""
         puck = path.states[idx][k_t]
         pos, mean, cov, touches = self._evaluate(puck, a, vel)
         ahead = path.t[idx][k_t] - t
-        feasible = (touches & self.box.contains(pos) & self._reachable(mallet_now, pos, ahead)
+        feasible = (touches & self.box.contains(pos) & self._reachable(mallet_now, pos, ahead, vel, mallet_vel)
                     & self._speed_ok(pos, vel))
         cost = self.candidate_cost(mean, cov, vel) + self.params.w_late * ahead
         b = self._choose(cost, feasible)
@@ -693,6 +786,7 @@ class PreparePlanner(_Sampled):
             return ContactPlan.invalid(self.mode, t, why)
         p = self.params
         mallet_now = np.asarray(mallet.pos, dtype=float).reshape(2)
+        mallet_vel = np.asarray(mallet.vel, dtype=float).reshape(2)
         path = self._path(belief, t + p.t_max, self._committed_time(t))
         x_lo, x_hi = self._puck_x
         idx = self._times(path, t, p.t_min, p.t_max, x_lo, min(x_hi, self.table.base_offset_x),
@@ -712,7 +806,7 @@ class PreparePlanner(_Sampled):
             pos, mean, cov, touches = self._evaluate(puck, a, vel)
             ahead = float(path.t[k] - t)
             feasible = (touches & self.box.contains(pos)
-                        & self._reachable(mallet_now, pos, np.full(a.size, ahead))
+                        & self._reachable(mallet_now, pos, np.full(a.size, ahead), vel, mallet_vel)
                         & self._speed_ok(pos, vel))
             err = mean[:, 2:] - v_star[None]
             cost = (np.einsum("ni,ni->n", err, err) + p.w_var * (cov[:, 2, 2] + cov[:, 3, 3])
@@ -749,6 +843,7 @@ class ModalContactPlanner:
         if shoot is not None:
             self.planners[Mode.SHOOT] = shoot
         self._mode: Mode | None = None
+        self.opponent: OpponentTracker | None = shoot.opponent if shoot is not None else None
 
     @classmethod
     def from_params(cls, model: PuckModel, speed: SpeedBound, shooter: ShootingPlanner | None,
@@ -759,10 +854,28 @@ class ModalContactPlanner:
         table = table if table is not None else load_table()
         robot = robot if robot is not None else load_robot()
         c = params.common
-        shoot = (ShootContactPlanner(model, speed, shooter, params.shoot, c, table, robot)
+        tracker = OpponentTracker(params.opponent)
+        shoot = (ShootContactPlanner(model, speed, shooter, params.shoot, c, table, robot, tracker)
                  if shooter is not None else None)
-        return cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot),
-                   PreparePlanner(model, speed, params.prepare, c, table, robot))
+        planner = cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot),
+                      PreparePlanner(model, speed, params.prepare, c, table, robot))
+        planner.opponent = tracker
+        return planner
+
+    def observe_opponent(self, t: float, pos: np.ndarray | None) -> None:
+        """The opponent's mallet (base frame xy [m]) seen at ``t``; bad samples are ignored."""
+        if self.opponent is not None:
+            self.opponent.update(t, pos)
+
+    def reset(self) -> None:
+        """Forget every planner's commitment and the opponent's track (new episode)."""
+        for planner in self.planners.values():
+            reset = getattr(planner, "reset", None)
+            if callable(reset):
+                reset()
+        if self.opponent is not None:
+            self.opponent.reset()
+        self._mode = None
 
     def plan(self, mode: Mode, puck_belief: PuckBelief, robot_state: MalletState, t: float) -> ContactPlan:
         """Plan for ``mode`` (a mode switch resets the planner it enters); never raises."""

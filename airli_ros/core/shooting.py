@@ -36,7 +36,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -82,6 +82,8 @@ __all__ = [
     "load_dataset",
     "train_energy_model",
     "ShootingPlanner",
+    "add_shooting_arguments",
+    "run_shooting",
     "main",
 ]
 
@@ -919,11 +921,14 @@ class ShootingPlanner:
         """Forget the warm start."""
         self._last = None
 
-    def plan(self, puck_state: np.ndarray) -> ShotChoice:
+    def plan(self, puck_state: np.ndarray,
+             extra_energy: Callable[[np.ndarray], np.ndarray] | None = None) -> ShotChoice:
         """Best contact angle for a puck state at the contact (never raises).
 
         Args:
             puck_state: (4,) x, y [m], vx, vy [m/s], base frame.
+            extra_energy: optional energy added per angle (e.g. the opponent blocking
+                the path, :func:`airli_ros.core.opponent_model.blocking_energy`).
         """
         s = np.asarray(puck_state, dtype=float).reshape(-1)
         if s.size != 4 or not np.all(np.isfinite(s)):
@@ -937,7 +942,8 @@ class ShootingPlanner:
             mx = px - r * np.cos(a)
             my = py - r * np.sin(a)
             ok = (mx >= box.x_min) & (mx <= box.x_max) & (np.abs(my) <= box.y_abs_max)
-            return np.where(ok, base(a), blocked)
+            e = base(a) if extra_energy is None else base(a) + extra_energy(a)
+            return np.where(ok, e, blocked)
 
         a, e = sample_argmin(energy, self.model.angle_range, self.config, self._rng, self._last)
         if e >= blocked:
@@ -957,12 +963,12 @@ def _command_line(argv: Sequence[str]) -> str:
     return "python -m airli_ros.core.shooting " + " ".join(argv)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``generate`` and ``train`` subcommands (see the module docstring)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    parser = argparse.ArgumentParser(prog="python -m airli_ros.core.shooting",
-                                     description="Offline stochastic optimal shooting.")
+def add_shooting_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``generate`` and ``train`` subcommands and their options to ``parser``.
+
+    Shared by :func:`main` (``python -m airli_ros.core.shooting``) and ``airli shooting``
+    (:mod:`airli_ros.jobs.shooting`), so both take the same options.
+    """
     sub = parser.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="solve the shooting problem for sampled puck states")
     g.add_argument("--n", type=int, required=True, help="number of puck states")
@@ -979,32 +985,53 @@ def main(argv: Sequence[str] | None = None) -> int:
     t.add_argument("--params", default="shooting")
     for p in (g, t):
         p.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
+
+
+def run_shooting(args: argparse.Namespace, command: str) -> int:
+    """Run the subcommand parsed by :func:`add_shooting_arguments`.
+
+    Args:
+        args: the parsed options (``args.cmd`` is ``generate`` or ``train``).
+        command: the command line that reproduces this run, written into the outputs.
+
+    Returns:
+        The exit status (0).
+    """
     try:
         import torch
 
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover - torch is a hard dependency
         pass
-    cmd = _command_line(argv)
     if args.cmd == "generate":
         arrays = generate_dataset(args.n, args.seed, args.workers, args.out, params_path=args.params,
                                   progress=not args.no_progress)
         meta = yaml.safe_load(str(arrays["meta"]))
-        meta["command"] = cmd
+        meta["command"] = command
         meta["p_star_mean"] = round(float(np.mean(arrays["p_star"])), 4)
         meta["cost_star_mean"] = round(float(np.mean(arrays["cost_star"])), 4)
         if args.meta_out is not None:
             args.meta_out.parent.mkdir(parents=True, exist_ok=True)
             args.meta_out.write_text("# Shooting dataset metadata (airli_ros.core.shooting.generate_dataset).\n"
-                                     f"# Reproduce: {cmd}\n" + yaml.safe_dump(meta, sort_keys=False))
+                                     f"# Reproduce: {command}\n" + yaml.safe_dump(meta, sort_keys=False))
         print(f"wrote {args.out}: {args.n} states in {meta['seconds']} s, mean P(goal*) {meta['p_star_mean']}")
         return 0
     model, history = train_energy_model(args.data, args.seed, args.out, params_path=args.params,
-                                        command=cmd, progress=not args.no_progress)
+                                        command=command, progress=not args.no_progress)
     print(f"wrote {args.out}: val median |a - a*| {history.val_median_abs_err_deg[-1]:.2f} deg, "
           f"train {model.meta['train_seconds']} s")
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``generate`` and ``train`` subcommands (see the module docstring)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    parser = argparse.ArgumentParser(prog="python -m airli_ros.core.shooting",
+                                     description="Offline stochastic optimal shooting.")
+    add_shooting_arguments(parser)
+    args = parser.parse_args(argv)
+    return run_shooting(args, _command_line(argv))
 
 
 if __name__ == "__main__":

@@ -62,6 +62,10 @@ class SpeedMapConfig:
     ny: int = param(31, lo=2, hi=400)
     n_angles: int = param(72, lo=4, hi=720, doc="directions over 2 pi (even)")
     velocity_fraction: float = param(0.95, lo=0.1, hi=1.0, doc="fraction of dq_max allowed")
+    velocity_margin: float = param(
+        0.0, unit="rad/s", lo=0.0, hi=1.0,
+        doc="kept inside velocity_fraction * dq_max (the joint QP's dq_margin: the map is what it allows)",
+    )
     ik_tol: float = param(1e-6, unit="m", lo=1e-12, hi=1e-2, doc="IK residual for reachable")
     link_z_margin: float = param(
         0.01, unit="m", lo=0.0, hi=0.2, doc="wrist/elbow clearance above link_z_min_base"
@@ -282,7 +286,7 @@ def build_speed_map(
     na = config.n_angles
     angles = np.arange(na) * (2.0 * math.pi / na)
     half = na // 2
-    dq_limit = config.velocity_fraction * robot.dq_max
+    dq_limit = config.velocity_fraction * robot.dq_max - config.velocity_margin
     speed = np.zeros((config.nx, config.ny, na))
     q_grid = np.zeros((config.nx, config.ny, 7))
     reachable = np.zeros((config.nx, config.ny), dtype=bool)

@@ -228,6 +228,10 @@ class MpcConfig:
         0.06, unit="s", lo=0.0, hi=1.0, doc="shortest horizon replanned; below it the plan is held"
     )
     t_max: float = param(3.0, unit="s", lo=0.1, hi=30.0, doc="longest horizon planned")
+    follow_through: float = param(
+        0.04, unit="s", lo=0.0, hi=0.5,
+        doc="after the contact time the hit goes on at its contact velocity this long, then brakes",
+    )
     x_max: float = param(
         1.45, unit="m", lo=0.5, hi=2.0, doc="mallet x upper bound (our half), base frame"
     )
@@ -304,6 +308,7 @@ class MpcStatus(StrEnum):
 
     OK = "ok"  # best sampled candidate toward the contact
     HOLDING_PLAN = "holding_plan"  # contact too close to replan: previous plan followed
+    FOLLOW_THROUGH = "follow_through"  # just past the contact: on at the contact velocity
     GOTO = "goto"  # moving to a point, final velocity zero
     HOLDING_POINT = "holding_point"  # at the go-to point, at rest
     BRAKING_NO_FEASIBLE = (
@@ -511,6 +516,14 @@ class MalletMPC:
             return self._brake(p0, v0, t, MpcStatus.BRAKING_BAD_INPUT)
         T_c = c_t - t
         if T_c <= 0.0:
+            prev = self._prev
+            if (
+                prev is not None
+                and prev.kind == "hit"
+                and -T_c < cfg.follow_through
+                and abs(prev.t_end - c_t) <= cfg.hold_time_tol
+            ):
+                return self._follow(prev, t, MpcStatus.FOLLOW_THROUGH, cost=0.0)
             return self._brake(p0, v0, t, MpcStatus.BRAKING_PAST_CONTACT)
         if T_c > cfg.t_max:
             return self._brake(p0, v0, t, MpcStatus.BRAKING_TOO_FAR)

@@ -40,6 +40,7 @@ LOADERS: dict[str, tuple[str, ...]] = {
     "contact_planner_node": ("airli_ros.nodes.contact_planner:load_contact_node_params",),
     "mallet_mpc_node": ("airli_ros.nodes.mallet_mpc:load_mallet_mpc_node_params",),
     "joint_qp_node": ("airli_ros.nodes.joint_qp:load_joint_qp_node_params",),
+    "chaos": ("airli_ros.jobs.chaos:load_chaos_config",),
 }
 
 

@@ -15,6 +15,7 @@ is latched (transient local) so late joiners get the last one.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import sys
@@ -24,6 +25,7 @@ import typing
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, TypeVar
 
+import numpy as np
 import rclpy
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -60,6 +62,10 @@ __all__ = [
     "now_s",
     "steady_clock",
     "Diagnostics",
+    "CallbackMeter",
+    "COMPUTE_METER_PARAM",
+    "COMPUTE_METER_BIN_PARAM",
+    "parse_meter_bins",
     "RateLimitedLog",
     "declare_params",
     "spin_executor",
@@ -222,8 +228,16 @@ class Diagnostics:
         self._timer = (
             node.create_timer(period_s, self._on_timer, clock=steady_clock()) if period_s > 0 else None
         )
+        self._meter = CallbackMeter.from_parameters(node, exclude=[self._timer])
+
+    @property
+    def meter(self) -> CallbackMeter | None:
+        """The callback meter (ROS parameter ``compute_meter:=true``), else None."""
+        return self._meter
 
     def _on_timer(self) -> None:
+        if self._meter is not None:
+            self._meter.install()  # the node is built and spinning: every callback exists
         if self._before_publish is not None:
             try:
                 self._before_publish(self)
@@ -263,6 +277,8 @@ class Diagnostics:
         with self._lock:
             values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self._counters.items())]
             values += [KeyValue(key=k, value=v) for k, v in sorted(self._values.items())]
+            if self._meter is not None:
+                values += [KeyValue(key=k, value=v) for k, v in self._meter.key_values()]
             status = DiagnosticStatus(
                 level=self._level, name=self._name, message=self._message,
                 hardware_id=self._hardware_id, values=values,
@@ -274,6 +290,170 @@ class Diagnostics:
     def publish(self) -> None:
         """Publish the array now."""
         self._pub.publish(self.build())
+
+
+COMPUTE_METER_PARAM = "compute_meter"
+"""ROS parameter (bool, default false): time every callback of the node (see CallbackMeter)."""
+
+COMPUTE_METER_BIN_PARAM = "compute_meter_bin_s"
+"""ROS parameter [s]: the meter's period bins (the agent period, 20 ms, by default)."""
+
+_METER_DEFAULT_BIN_S = 0.02   # [s] one agent step of the challenge (50 Hz)
+_METER_WINDOW = 3000          # [-] durations per callback kept for the percentiles
+
+
+class CallbackMeter:
+    """Wall time of every subscription and timer callback of one node.
+
+    Enabled per node by the ROS parameter ``compute_meter:=true`` (off by default: it
+    costs a few microseconds per callback). Once installed (by the node's
+    :class:`Diagnostics`, at its first timed publish, when every callback exists) each
+    callback is wrapped; its duration goes (1) into a window per callback for the
+    percentiles and (2) into the bin of ``compute_meter_bin_s`` of ``time.monotonic()``
+    in which the callback began (the clock is system-wide, so bins of several
+    processes line up). ``/diagnostics`` then carries, per callback kind
+    (``sub:TOPIC`` or ``timer:PERIODms``): ``calls``, ``p50_ms``, ``p99_ms``,
+    ``max_ms`` over the window, and ``bins_us``: ``BIN:US`` pairs (bin index, summed
+    microseconds of the calls begun in it) of the bins closed since the last publish.
+    The bins summed over kinds and nodes give the compute of the graph per agent
+    period (``bench/pipeline.py``). Callbacks are timed on the executor thread; work a
+    node hands to its own threads is not seen.
+    """
+
+    def __init__(self, node: Node, bin_s: float = _METER_DEFAULT_BIN_S, *,
+                 exclude: Sequence[Any] = (), window: int = _METER_WINDOW) -> None:
+        """Prepare the meter (nothing is wrapped before :meth:`install`).
+
+        Args:
+            node: the node whose callbacks are timed.
+            bin_s: [s] bin width (> 0).
+            exclude: timers / subscriptions not to time (the diagnostics timer).
+            window: durations kept per callback for the percentiles.
+
+        Raises:
+            AirliError: ``bin_s`` <= 0.
+        """
+        if not bin_s > 0.0:
+            raise AirliError(f"{COMPUTE_METER_BIN_PARAM} must be > 0 s, got {bin_s}")
+        self._node = node
+        self._bin_s = float(bin_s)
+        self._exclude = {id(e) for e in exclude if e is not None}
+        self._window = int(window)
+        self._lock = threading.Lock()
+        self._installed = False
+        self._durations: dict[str, collections.deque[float]] = {}
+        self._calls: dict[str, int] = {}
+        self._open: dict[str, tuple[int, float]] = {}     # kind -> (bin, summed s)
+        self._closed: dict[str, list[tuple[int, float]]] = {}
+
+    @classmethod
+    def from_parameters(cls, node: Node, exclude: Sequence[Any] = ()) -> CallbackMeter | None:
+        """A meter when the node's ``compute_meter`` parameter is true, else None."""
+        if not node.has_parameter(COMPUTE_METER_PARAM):
+            node.declare_parameter(COMPUTE_METER_PARAM, False, ParameterDescriptor(
+                description="time every callback; figures in /diagnostics under compute/"))
+        if not bool(node.get_parameter(COMPUTE_METER_PARAM).value):
+            return None
+        if not node.has_parameter(COMPUTE_METER_BIN_PARAM):
+            node.declare_parameter(COMPUTE_METER_BIN_PARAM, _METER_DEFAULT_BIN_S,
+                                   ParameterDescriptor(description="[s] compute meter bins"))
+        return cls(node, float(node.get_parameter(COMPUTE_METER_BIN_PARAM).value),
+                   exclude=exclude)
+
+    @property
+    def bin_s(self) -> float:
+        """[s] bin width."""
+        return self._bin_s
+
+    def install(self) -> None:
+        """Wrap every subscription and timer callback of the node (once)."""
+        if self._installed:
+            return
+        self._installed = True
+        taken: set[str] = set()
+
+        def unique(kind: str) -> str:
+            name, i = kind, 1
+            while name in taken:
+                i += 1
+                name = f"{kind}#{i}"
+            taken.add(name)
+            return name
+
+        for sub in list(self._node.subscriptions):
+            if id(sub) not in self._exclude:
+                sub.callback = self._timed(unique(f"sub:{sub.topic_name}"), sub.callback)
+        for timer in list(self._node.timers):
+            if id(timer) not in self._exclude:
+                period_ms = timer.timer_period_ns / 1e6
+                timer.callback = self._timed(unique(f"timer:{period_ms:g}ms"), timer.callback)
+
+    def _timed(self, kind: str, inner: Callable[..., Any]) -> Callable[..., Any]:
+        self._durations[kind] = collections.deque(maxlen=self._window)
+        self._calls[kind] = 0
+        self._closed[kind] = []
+
+        def timed(*args: Any) -> Any:
+            t0 = time.monotonic()
+            try:
+                return inner(*args)
+            finally:
+                self.record(kind, t0, time.monotonic() - t0)
+
+        return timed
+
+    def record(self, kind: str, start_s: float, duration_s: float) -> None:
+        """Account one call of ``kind`` that began at ``start_s`` (monotonic) and took ``duration_s``."""
+        b = math.floor(start_s / self._bin_s)
+        with self._lock:
+            if kind not in self._durations:
+                self._durations[kind] = collections.deque(maxlen=self._window)
+                self._calls[kind] = 0
+                self._closed[kind] = []
+            self._durations[kind].append(duration_s)
+            self._calls[kind] += 1
+            open_bin = self._open.get(kind)
+            if open_bin is None or open_bin[0] != b:
+                if open_bin is not None:
+                    self._closed[kind].append(open_bin)
+                self._open[kind] = (b, duration_s)
+            else:
+                self._open[kind] = (b, open_bin[1] + duration_s)
+
+    def key_values(self) -> list[tuple[str, str]]:
+        """The ``compute/...`` diagnostics entries; hands out (and forgets) the closed bins."""
+        now_bin = math.floor(time.monotonic() / self._bin_s)
+        out: list[tuple[str, str]] = [("compute/bin_s", f"{self._bin_s:.6g}")]
+        with self._lock:
+            for kind in sorted(self._durations):
+                open_bin = self._open.get(kind)
+                if open_bin is not None and open_bin[0] < now_bin:
+                    self._closed[kind].append(open_bin)
+                    del self._open[kind]
+                arr = np.asarray(self._durations[kind], dtype=float) * 1e3
+                out.append((f"compute/{kind}/calls", str(self._calls[kind])))
+                if arr.size:
+                    p50, p99 = np.percentile(arr, [50, 99])
+                    out += [(f"compute/{kind}/p50_ms", f"{p50:.4g}"),
+                            (f"compute/{kind}/p99_ms", f"{p99:.4g}"),
+                            (f"compute/{kind}/max_ms", f"{arr.max():.4g}")]
+                bins = self._closed[kind]
+                out.append((f"compute/{kind}/bins_us",
+                            " ".join(f"{b}:{round(s * 1e6)}" for b, s in bins)))
+                self._closed[kind] = []
+        return out
+
+
+def parse_meter_bins(text: str) -> list[tuple[int, float]]:
+    """``"BIN:US BIN:US"`` (a ``compute/.../bins_us`` value) -> [(bin, seconds)]; bad pairs skipped."""
+    out = []
+    for pair in text.split():
+        b, sep, us = pair.partition(":")
+        try:
+            out.append((int(b), int(us) * 1e-6))
+        except ValueError:
+            continue
+    return out
 
 
 class RateLimitedLog:
@@ -414,6 +594,11 @@ def spin_executor(executor: Executor, stop: Future | None = None) -> None:
             executor.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE_S)
     except ExternalShutdownException:
         pass
+    except RuntimeError:
+        # the EventsExecutor's binding raises RuntimeError when Ctrl-C shuts the context
+        # down mid-wait; that is a clean stop. Any other RuntimeError is a real error.
+        if context.ok():
+            raise
 
 
 class BackgroundSpinner:

@@ -111,7 +111,8 @@ __all__ = [
 BAD_INPUT_REASONS = (
     "reference/nan", "reference/frame", "reference/future", "reference/out_of_order",
     "reference/unreachable", "reference/far", "reference/speed", "reference/acceleration",
-    "joint_state/names", "joint_state/nan", "joint_state/out_of_order",
+    "joint_state/names", "joint_state/nan", "joint_state/out_of_order", "joint_state/future",
+    "joint_state/jump",
 )
 """Reasons a message is rejected (diagnostics ``bad_messages/<reason>``)."""
 
@@ -152,6 +153,14 @@ class JointQpNodeParams:
         0.05, unit="s", lo=0.001, hi=10.0, doc="older joint states are stale")
     joint_state_max_future_s: float = param(
         0.05, unit="s", lo=0.0, hi=10.0, doc="joint states stamped further ahead are unusable")
+    joint_state_reject_future_s: float = param(
+        0.5, unit="s", lo=0.0, hi=100.0,
+        doc="joint states stamped this far ahead of the clock are dropped on arrival (never ordered)")
+    joint_state_max_jump_rad: float = param(
+        0.05, unit="rad", lo=0.001, hi=10.0,
+        doc="a joint state this far (any joint) from the previous one carried forward is a jump")
+    joint_state_jump_confirm: int = param(
+        5, lo=1, hi=1000, doc="... accepted only once this many states in a row agree with it (a real move)")
     reference_max_future_s: float = param(
         0.1, unit="s", lo=0.0, hi=10.0, doc="references stamped further ahead are rejected")
     reference_lead_s: float = param(
@@ -297,6 +306,8 @@ class JointQpNode(Node):
         self._state = QpNodeState.PAUSED if p.start_paused else QpNodeState.RUNNING
         self._js: JointStateData | None = None
         self._js_last_t = -math.inf
+        self._jump: tuple[JointStateData, int] | None = None
+        self._js_good: JointStateData | None = None
         self._ref: _Ref | None = None
         self._ref_bad: str | None = None  # the newest reference was rejected for this
         self._last_tick_t: float | None = None
@@ -379,15 +390,62 @@ class JointQpNode(Node):
             self._bad_input("joint_state/nan", f"q {data.q}, dq {data.dq}")
             self._js = None
             return
+        t_now = now_s(self)
+        if t_now > 0.0 and data.t - t_now > self.params.joint_state_reject_future_s:
+            # kept out of the ordering check too: one far-future stamp must not block the real ones
+            self._bad_input("joint_state/future",
+                            f"stamp {data.t:.4f} s is {data.t - t_now:.3f} s ahead of the clock")
+            return
         if data.t < self._js_last_t:
             self._bad_input("joint_state/out_of_order",
                             f"stamp {data.t:.4f} s older than {self._js_last_t:.4f} s")
+            return
+        if not self._plausible(data):
             return
         self._js_last_t = data.t
         self._js = data
         pending = self._pending_t
         if pending is not None and data.t >= pending + self.params.reference_sync_s - _EPS_T:
             self._flush("ros_time")
+
+    def _plausible(self, data: JointStateData) -> bool:
+        """False for a state that jumps away from the last one (a wrong message, not the arm).
+
+        A joint cannot move further than ``joint_state_max_jump_rad`` plus its velocity
+        limit times the time since the last accepted state; a state beyond that is held back until
+        ``joint_state_jump_confirm`` states in a row agree with it (the arm really is
+        there, e.g. after a sim reset), so one bad message never steers the arm.
+        """
+        p = self.params
+        prev = self._js_good  # the last accepted state (a bad message in between does not clear it)
+        if prev is None:
+            self._jump = None
+            self._js_good = data
+            return True
+
+        def near(a: JointStateData, b: JointStateData) -> bool:
+            # no joint gets further than its velocity limit allows in the time between
+            reach = p.joint_state_max_jump_rad + self.dq_limit * max(a.t - b.t, 0.0)
+            return bool(np.all(np.abs(a.q - b.q) <= reach))
+
+        if near(data, prev):
+            self._jump = None
+            self._js_good = data
+            return True
+        cand = self._jump
+        count = cand[1] + 1 if cand is not None and near(data, cand[0]) else 1
+        if count >= p.joint_state_jump_confirm:
+            self._jump = None
+            self.get_logger().warning(f"joint state moved {float(np.max(np.abs(data.q - prev.q))):.3f} rad "
+                                      f"at once and {count} states agree: taking it")
+            self._diag.increment("joint_state_jumps_confirmed")
+            self._js_good = data
+            return True
+        self._jump = (data, count)
+        self._bad_input("joint_state/jump",
+                        f"max |q - q_prev| {float(np.max(np.abs(data.q - prev.q))):.3f} rad in "
+                        f"{data.t - prev.t:.4f} s")
+        return False
 
     def _on_reference(self, msg: MalletReference) -> None:
         try:
@@ -523,6 +581,7 @@ class JointQpNode(Node):
             self._js, self._ref, self._last_pub_t, self._last_cmd = None, None, None, None
             self._hold_q = None
             self._js_last_t = -math.inf
+            self._js_good, self._jump = None, None
         self._last_tick_t = t
         self._diag.increment("ticks")
         if self._needs_wait(t):
@@ -548,7 +607,7 @@ class JointQpNode(Node):
             return False
         if self._state not in (QpNodeState.RUNNING, QpNodeState.APPROACH):
             return False
-        if self._ref_age(r, t) >= self.qp_config.watchdog_timeout - _EPS_T:
+        if self._ref_stale(r, t):
             return False  # the MPC is silent: the watchdog decides, no waiting
         computed_t = r.ref.t - p.reference_lead_s
         return computed_t < t - 0.5 * p.reference_period_s - _EPS_T
@@ -567,6 +626,16 @@ class JointQpNode(Node):
             self._compute(t, waited_s=waited)
         except Exception as exc:  # noqa: BLE001
             self._internal_error("tick", exc)
+
+    def _ref_stale(self, r: _Ref, t: float) -> bool:
+        """The watchdog: brake at the last tick before the reference is older than the timeout.
+
+        Ticks need not be in phase with the MPC's, so waiting for an age of the full
+        timeout would start the brake up to one tick period after it; braking once the
+        age would pass the timeout before the next tick keeps the brake within it.
+        """
+        period = 1.0 / self.params.rate_hz
+        return self._ref_age(r, t) + period > self.qp_config.watchdog_timeout + _EPS_T
 
     def _ref_age(self, r: _Ref, t: float) -> float:
         """[s] age of a reference: since it came, or since its stamp says it was computed."""
@@ -596,7 +665,7 @@ class JointQpNode(Node):
             nan = np.full(2, math.nan)
             return MalletRef(t + dt, nan, nan, nan), ctl
         r = self._ref
-        if r is None or self._ref_age(r, t) >= self.qp_config.watchdog_timeout - _EPS_T:
+        if r is None or self._ref_stale(r, t):
             return None, ctl  # the controller's watchdog brake
         return r.ref, ctl
 

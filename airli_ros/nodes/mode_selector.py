@@ -17,6 +17,16 @@ ROS time going backwards (a looping bag, a sim reset to an earlier origin) reset
 the state machine and forgets the belief. Every switch is logged with its reason;
 ``/diagnostics`` carries the counters (switches, stale and invalid ticks, bad
 messages per reason, clock jumps, internal errors) and the current mode.
+
+Task hint: the ROS parameter ``task`` (hit | defend | prepare | match, default
+match; ``-p task:=defend`` at start, or a parameter set at run time) is applied as
+the in-process agent applies :meth:`airli_ros.core.agent.Agent.set_task`: in the
+defend and prepare tasks a shot fails the task, so unless params/agent.yaml says
+``shoot_in_defend`` / ``shoot_in_prepare``, a SHOOT decision of the state machine is
+published as HOME (reason ``SHOOT held back (task ...)``; counter ``shoot_held``), and
+likewise a PREPARE in the defend task unless ``prepare_in_defend`` (``prepare_held``):
+:func:`airli_ros.core.agent.task_mode` decides for both.
+The state machine itself runs unchanged.
 """
 
 from __future__ import annotations
@@ -34,8 +44,10 @@ from airli_msgs.msg import Mode, PuckState
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.context import Context
 from rclpy.node import Node
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 
+from airli_ros.core.agent import load_agent_config, shoot_allowed, task_mode
 from airli_ros.core.geometry import TableGeometry, load_table
 from airli_ros.core.modes import Mode as Behaviour
 from airli_ros.core.modes import ModeConfig, ModeInput, ModeSelector, load_mode_config
@@ -54,6 +66,7 @@ from airli_ros.nodes.convert import ModeData, mode_to_msg, puck_state_from_msg
 
 __all__ = [
     "BAD_INPUT_REASONS",
+    "TASKS",
     "ModeNodeParams",
     "load_mode_node_params",
     "ModeSelectorNode",
@@ -63,6 +76,9 @@ __all__ = [
 
 BAD_INPUT_REASONS = ("nan", "frame", "future", "out_of_order")
 """Reasons a PuckState message is rejected (diagnostics ``bad_messages/<reason>``)."""
+
+TASKS = ("hit", "defend", "prepare", "match")
+"""Values of the ``task`` parameter (the referee's tasks)."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +97,9 @@ class ModeNodeParams:
     diagnostics_period_s: float = param(1.0, unit="s", lo=0.05, hi=60.0)
     log_period_s: float = param(2.0, unit="s", lo=0.0, hi=3600.0,
                                 doc="one warning per bad-input reason per period")
+    task: str = param("match", choices=TASKS,
+                      doc="task hint: defend/prepare hold SHOOT back (settable at run time)")
+    agent_file: str = param("agent", doc="pipeline choices (shoot_in_defend, shoot_in_prepare)")
 
 
 def load_mode_node_params(path: str | Path = "modes_node") -> ModeNodeParams:
@@ -159,6 +178,10 @@ class ModeSelectorNode(Node):
         self.selector = ModeSelector(self.mode_config,
                                      table if table is not None else load_table(p.table_file))
         self._frames = {self.topics.base_frame} | ({""} if p.accept_empty_frame else set())
+        self.agent_config = load_agent_config(p.agent_file)
+        self._task = p.task
+        self._shoot = shoot_allowed(self.agent_config, p.task)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._belief: _Belief | None = None
         self._last_tick_t: float | None = None
         self._entered_t: float | None = None
@@ -166,7 +189,8 @@ class ModeSelectorNode(Node):
         self._log = RateLimitedLog(self, p.log_period_s)
         self._diag = Diagnostics(self, f"{self.get_fully_qualified_name().lstrip('/')}: modes",
                                  p.diagnostics_period_s, before_publish=self._fill_diagnostics)
-        for key in ("ticks", "messages", "switches", "stale_ticks", "invalid_ticks", "clock_jumps"):
+        for key in ("ticks", "messages", "switches", "stale_ticks", "invalid_ticks", "clock_jumps",
+                    "shoot_held", "prepare_held"):
             self._diag.increment(key, 0)
         self._pub = self.create_publisher(Mode, self.topics.mode, QOS_STATE)
         self.create_subscription(PuckState, self.topics.puck_state, self._on_puck, QOS_STATE)
@@ -176,6 +200,29 @@ class ModeSelectorNode(Node):
             f"({'sim' if self.get_parameter('use_sim_time').value else 'wall'} time), "
             f"robot {self.topics.robot}, frame {self.topics.base_frame}"
         )
+
+    # ---------------------------------------------------------------- task hint
+    @property
+    def task(self) -> str:
+        """The task hint in force (``task`` parameter)."""
+        return self._task
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Apply a run-time change of ``task``; refuse values that are not a task."""
+        for prm in params:
+            if prm.name != "task":
+                continue
+            if prm.value not in TASKS:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f"task must be one of {', '.join(TASKS)}, got {prm.value!r}")
+        for prm in params:
+            if prm.name == "task" and prm.value != self._task:
+                self._task = str(prm.value)
+                self._shoot = shoot_allowed(self.agent_config, self._task)
+                self.get_logger().info(f"task hint {self._task}: SHOOT "
+                                       f"{'allowed' if self._shoot else 'held back (goes HOME)'}")
+        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------- inputs
     @property
@@ -268,8 +315,13 @@ class ModeSelectorNode(Node):
             self.get_logger().info(f"mode {previous.name} -> {decision.mode.name} after "
                                    f"{held:.3f} s: {decision.reason}")
             self._entered_t = t
-        self._pub.publish(mode_to_msg(ModeData(t=t, mode=int(decision.mode),
-                                               reason=decision.reason, dwell=decision.dwell)))
+        mode, reason = decision.mode, decision.reason
+        planned = task_mode(self.agent_config, self._task, mode)  # as Agent.step
+        if planned != mode:
+            self._diag.increment(f"{mode.name.lower()}_held")
+            mode, reason = planned, f"{mode.name} held back (task {self._task}): {reason}"
+        self._pub.publish(mode_to_msg(ModeData(t=t, mode=int(mode), reason=reason,
+                                               dwell=decision.dwell)))
 
     # -------------------------------------------------------------- diagnostics
     def _internal_error(self, where: str, exc: BaseException) -> None:
@@ -280,6 +332,7 @@ class ModeSelectorNode(Node):
         sel = self.selector
         d.set("mode", sel.mode.name)
         d.set("reason", sel.reason)
+        d.set("task", self._task)
         b = self._belief
         t = self._last_tick_t
         d.set("input_age_s", float(t - b.stamp) if (b is not None and t is not None) else math.inf)
