@@ -273,3 +273,13 @@ def test_min_time_double_integrator_matches_a_brute_force_search() -> None:
                     best = min(best, t1 + t2)
         assert t_opt == pytest.approx(best, abs=5e-3)
     assert min_time_double_integrator(0.0, 0.0, np.array([1.0]), np.array([0.0]), 1.0)[0] == pytest.approx(2.0)
+
+
+def test_prepare_pushes_are_replanned_not_held() -> None:
+    prep = PreparePlanner(MODEL, SPEED, CP.prepare, CP.common, TABLE, ROBOT)
+    b = belief([0.9, 0.42, 0.0, 0.0])
+    plan = prep.plan(b, HOME, 0.0)
+    assert plan.valid, plan.reason
+    t = plan.t_contact - 0.5 * CP.common.lock_time
+    again = prep.plan(belief([0.9, 0.42, 0.0, 0.0], t=t), HOME, t)
+    assert not again.reason.startswith("held: ")

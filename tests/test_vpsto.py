@@ -303,3 +303,12 @@ def test_a_hit_follows_through_at_its_contact_velocity_then_brakes(mpc_parts: tu
         assert np.linalg.norm(r.reference.vel - v_c) / np.linalg.norm(v_c) < 0.1
     later = [res for t, res in after if t - contact.t >= mpc.config.follow_through + 1e-9]
     assert later and all(r.status is MpcStatus.BRAKING_PAST_CONTACT for r in later)
+
+
+def test_a_push_brakes_at_its_contact_time(mpc_parts: tuple) -> None:
+    mpc = make_mpc(mpc_parts, seed=2)
+    c_pos = np.array([1.05, 0.12])
+    contact = ContactTarget(c_pos, np.array([0.5, 0.0]), 0.64, follow_through=False)
+    ticks, _ = _follow_reference(mpc, np.array([0.8, 0.1]), contact, 0.0, mpc.config.dt)
+    after = [res for t, res, _ in ticks if t >= contact.t]
+    assert after and all(r.status is MpcStatus.BRAKING_PAST_CONTACT for r in after)

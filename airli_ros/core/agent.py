@@ -24,7 +24,7 @@ from airli_ros.core.puck_dynamics import MalletState, PuckModel
 from airli_ros.core.puck_ekf import Belief, PuckEKF, load_estimator_config
 from airli_ros.core.vpsto import ContactTarget, MalletMPC, MpcConfig, MpcResult
 
-__all__ = ["AgentConfig", "shoot_allowed", "task_mode", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
+__all__ = ["AgentConfig", "shoot_allowed", "task_mode", "strikes", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
            "AgentObs", "AgentStep", "Agent", "AgentPlayer", "load_agent_config", "make_puck_model",
            "mallet_state"]
 
@@ -55,6 +55,15 @@ def shoot_allowed(config: AgentConfig, task: str | None) -> bool:
     half), so they shoot only when ``shoot_in_defend`` / ``shoot_in_prepare`` say so.
     """
     return {"defend": config.shoot_in_defend, "prepare": config.shoot_in_prepare}.get(task or "", True)
+
+
+def strikes(mode: Mode) -> bool:
+    """Whether a contact of ``mode`` is a strike (held to the end and followed through).
+
+    SHOOT and DEFEND strike; PREPARE pushes a slow puck, which a follow-through would
+    push on (the agent and the mallet MPC node ask this).
+    """
+    return mode in (Mode.SHOOT, Mode.DEFEND)
 
 
 def task_mode(config: AgentConfig, task: str | None, mode: Mode) -> Mode:
@@ -271,7 +280,8 @@ class Agent:
         plan = s.planner.plan(plan_mode, belief, m_now, t)
         if plan.valid:
             res = s.mpc.plan(m_now.pos, m_now.vel,
-                             ContactTarget(plan.mallet_pos, plan.mallet_vel, plan.t_contact), t)
+                             ContactTarget(plan.mallet_pos, plan.mallet_vel, plan.t_contact,
+                                           follow_through=strikes(plan.mode)), t)
         else:
             self.counters.invalid_plans += decision.mode != Mode.HOME
             res = s.mpc.go_to(m_now.pos, m_now.vel, rest_point(s.config, decision.mode), t)

@@ -304,6 +304,7 @@ class _Base:
     """Belief checks, the puck path and reachability shared by the planners."""
 
     mode: Mode = Mode.HOME
+    holds: bool = True  # strikes are held in their last lock_time (pushes are replanned)
 
     def __init__(self, model: PuckModel, speed: SpeedBound, common: CommonContactParams,
                  table: TableGeometry, robot: RobotParams) -> None:
@@ -348,7 +349,7 @@ class _Base:
         """
         prev = self._previous
         c = self.common
-        if prev is None or not prev.valid:
+        if prev is None or not prev.valid or not self.holds:
             return None
         to_go = prev.t_contact - t
         if not -c.follow_through <= to_go < c.lock_time or self._check(belief, mallet, t):
@@ -769,6 +770,7 @@ class PreparePlanner(_Sampled):
     """
 
     mode = Mode.PREPARE
+    holds = False  # a push of a slow puck: replanned every tick
 
     def __init__(self, model: PuckModel, speed: SpeedBound, params: PrepareParams,
                  common: CommonContactParams, table: TableGeometry, robot: RobotParams) -> None:

@@ -329,11 +329,14 @@ class ContactTarget:
         pos: mallet centre at contact (2,) [m].
         vel: mallet velocity at contact (2,) [m/s].
         t: absolute contact time [s] (the caller's clock).
+        follow_through: past the contact time, go on at the contact velocity for
+            ``MpcConfig.follow_through`` (strikes); False: brake at once (pushes).
     """
 
     pos: np.ndarray
     vel: np.ndarray
     t: float
+    follow_through: bool = True
 
 
 @dataclass(frozen=True)
@@ -518,7 +521,8 @@ class MalletMPC:
         if T_c <= 0.0:
             prev = self._prev
             if (
-                prev is not None
+                contact.follow_through
+                and prev is not None
                 and prev.kind == "hit"
                 and -T_c < cfg.follow_through
                 and abs(prev.t_end - c_t) <= cfg.hold_time_tol

@@ -58,6 +58,7 @@ from airli_ros.core.agent import (
     load_agent_config,
     mallet_state,
     rest_point,
+    strikes,
 )
 from airli_ros.core.geometry import RobotParams, TableGeometry, load_robot, load_table
 from airli_ros.core.kinematics import IiwaKinematics
@@ -435,7 +436,7 @@ class MalletMpcNode(Node):
         target: ContactTarget | None = None
         if fresh and plan is not None and plan.valid:
             target = ContactTarget(plan.mallet_pos.copy(), plan.mallet_vel.copy(),
-                                   plan.contact_time)
+                                   plan.contact_time, follow_through=strikes(_behaviour(plan.mode)))
             res = self.mpc.plan(pos, vel, target, t)
         else:
             mode = _behaviour(plan.mode) if (fresh and plan is not None) else Behaviour.HOME
