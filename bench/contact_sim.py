@@ -319,15 +319,16 @@ class HitRecorder:
             self._pending = None
 
 
-class DefendRecorder:
-    """The first contact of a defend episode, judged ``DEFEND_EVAL`` after it."""
+class _FirstContactRecorder:
+    """The first contact of an episode, judged ``eval_after`` seconds after it (or at the
+    episode end if that comes sooner: ``early``). Subclasses say how it is judged."""
+
+    eval_after: float = 0.0  # [s]
 
     def __init__(self, table: TableGeometry, seed: int) -> None:
         self.detector = ContactDetector(DetectionSettings.from_table(table))
-        self.x_rim = table.x_rim
         self.seed = seed
         self.t_contact: float | None = None
-        self.conceded = False
         self.last: Sample | None = None
         self.outcome: ContactOutcome | None = None
 
@@ -341,13 +342,11 @@ class DefendRecorder:
             return
         if self.detector.update(s) and self.t_contact is None:
             self.t_contact = s.t
-        if self.t_contact is not None and s.t >= self.t_contact + DEFEND_EVAL - 1e-9:
+        if self.t_contact is not None and s.t >= self.t_contact + self.eval_after - 1e-9:
             self.outcome = self._judge(s, early=False)
 
     def on_events(self, events: Iterable[Any]) -> None:
-        for ev in events:
-            if ev.kind == "goal" and ev.side == OPPONENT and self.t_contact is not None:
-                self.conceded = True
+        pass
 
     def finish(self) -> None:
         if self.outcome is not None:
@@ -356,6 +355,25 @@ class DefendRecorder:
             self.outcome = ContactOutcome(self.seed, False, False, False, False, math.nan, math.nan)
         else:
             self.outcome = self._judge(self.last, early=True)
+
+    def _judge(self, s: Sample, early: bool) -> ContactOutcome:  # pragma: no cover
+        raise NotImplementedError
+
+
+class DefendRecorder(_FirstContactRecorder):
+    """The first contact of a defend episode, judged ``DEFEND_EVAL`` after it."""
+
+    eval_after = DEFEND_EVAL
+
+    def __init__(self, table: TableGeometry, seed: int) -> None:
+        super().__init__(table, seed)
+        self.x_rim = table.x_rim
+        self.conceded = False
+
+    def on_events(self, events: Iterable[Any]) -> None:
+        for ev in events:
+            if ev.kind == "goal" and ev.side == OPPONENT and self.t_contact is not None:
+                self.conceded = True
 
     def _judge(self, s: Sample, early: bool) -> ContactOutcome:
         x, vx = float(s.puck_xy[0]), float(s.puck_vel[0])
@@ -384,40 +402,14 @@ class HitRegion:
         return bool(self.x_min <= s.puck_xy[0] <= self.x_max and abs(s.puck_xy[1]) <= self.y_abs_max)
 
 
-class PrepareRecorder:
+class PrepareRecorder(_FirstContactRecorder):
     """The first contact of a prepare episode, judged ``PREPARE_EVAL`` after it."""
 
+    eval_after = PREPARE_EVAL
+
     def __init__(self, table: TableGeometry, seed: int, region: HitRegion) -> None:
-        self.detector = ContactDetector(DetectionSettings.from_table(table))
+        super().__init__(table, seed)
         self.region = region
-        self.seed = seed
-        self.t_contact: float | None = None
-        self.last: Sample | None = None
-        self.outcome: ContactOutcome | None = None
-
-    @property
-    def done(self) -> bool:
-        return self.outcome is not None
-
-    def on_sample(self, s: Sample, plan: Any) -> None:
-        self.last = s
-        if self.done:
-            return
-        if self.detector.update(s) and self.t_contact is None:
-            self.t_contact = s.t
-        if self.t_contact is not None and s.t >= self.t_contact + PREPARE_EVAL - 1e-9:
-            self.outcome = self._judge(s, early=False)
-
-    def on_events(self, events: Iterable[Any]) -> None:
-        pass
-
-    def finish(self) -> None:
-        if self.outcome is not None:
-            return
-        if self.t_contact is None or self.last is None:
-            self.outcome = ContactOutcome(self.seed, False, False, False, False, math.nan, math.nan)
-        else:
-            self.outcome = self._judge(self.last, early=True)
 
     def _judge(self, s: Sample, early: bool) -> ContactOutcome:
         inside = self.region.contains(s)

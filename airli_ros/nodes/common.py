@@ -15,6 +15,8 @@ is latched (transient local) so late joiners get the last one.
 
 from __future__ import annotations
 
+import argparse
+
 import collections
 import dataclasses
 import math
@@ -43,6 +45,7 @@ from airli_ros.core.errors import AirliError
 from airli_ros.core.params import from_mapping
 
 __all__ = [
+    "add_node_arguments",
     "QOS_SENSOR",
     "QOS_SENSOR_SUB",
     "QOS_COMMAND",
@@ -580,6 +583,20 @@ def declare_params(node: Node, config: T, prefix: str = "") -> T:
 
 
 # ------------------------------------------------------------------------- spinning
+
+def add_node_arguments(parser: argparse.ArgumentParser, params_file: str) -> None:
+    """The options every node's command line has: ``--robot``, ``--topics``, ``--params``.
+
+    Args:
+        parser: the node's parser.
+        params_file: default node parameter file (stem under params/).
+    """
+    parser.add_argument("--robot", help="robot (section of the topics file), default iiwa_1")
+    parser.add_argument("--topics", metavar="FILE",
+                        help="topics file: topics_sim (default) or topics_real, or a path")
+    parser.add_argument("--params", default=params_file, metavar="FILE",
+                        help=f"node parameter file (default params/{params_file}.yaml)")
+
 def spin_executor(executor: Executor, stop: Future | None = None) -> None:
     """Spin until ``stop`` is done or the executor's context shuts down (Ctrl-C).
 

@@ -39,6 +39,7 @@ from airli_ros.core.modes import Mode
 from airli_ros.core.params import load_section, param
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.nodes.common import (
+    add_node_arguments,
     QOS_SENSOR_SUB,
     QOS_STATE,
     Diagnostics,
@@ -256,10 +257,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
                     "contacts): PuckState + Mode + JointState in, airli_msgs/ContactPlan out at "
                     "rate_hz on ROS time. Run with use_sim_time:=true against the sim bridge; "
                     "any node setting also as --ros-args -p name:=value.")
-    parser.add_argument("--robot", help="robot (section of the topics file), default iiwa_1")
-    parser.add_argument("--topics", metavar="FILE", help="topics file (default topics_sim)")
-    parser.add_argument("--params", default="contact_planner_node", metavar="FILE",
-                        help="node parameter file (default params/contact_planner_node.yaml)")
+    add_node_arguments(parser, "contact_planner_node")
     return parser
 
 

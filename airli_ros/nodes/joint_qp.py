@@ -78,6 +78,7 @@ from airli_ros.core.params import load_section, param
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.core.vpsto import MalletRef
 from airli_ros.nodes.common import (
+    add_node_arguments,
     QOS_COMMAND,
     QOS_SENSOR_SUB,
     QOS_STATE,
@@ -848,11 +849,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
                     "also be set with --ros-args -p name:=value, QP parameters with "
                     "-p joint_qp.NAME:=value.",
     )
-    parser.add_argument("--robot", help="robot (section of the topics file), default iiwa_1")
-    parser.add_argument("--topics", metavar="FILE",
-                        help="topics file: topics_sim (default) or topics_real, or a path")
-    parser.add_argument("--params", default="joint_qp_node", metavar="FILE",
-                        help="node parameter file (default params/joint_qp_node.yaml)")
+    add_node_arguments(parser, "joint_qp_node")
     parser.add_argument("--rate", type=float, metavar="HZ", help="command rate [Hz] (default 50)")
     parser.add_argument("--limits", metavar="FILE", help="robot limits file (robot.yaml keys)")
     parser.add_argument("--paused", action="store_true", help="start paused (hold until ~/start)")

@@ -67,6 +67,7 @@ from airli_ros.core.params import load_section, param
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.core.vpsto import ContactTarget, MalletRef, MpcConfig, MpcResult
 from airli_ros.nodes.common import (
+    add_node_arguments,
     QOS_SENSOR_SUB,
     QOS_STATE,
     Diagnostics,
@@ -522,11 +523,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
                     "against the sim bridge. Any MalletMpcNodeParams field can also be set with "
                     "--ros-args -p name:=value, MPC parameters with -p mpc.NAME:=value.",
     )
-    parser.add_argument("--robot", help="robot (section of the topics file), default iiwa_1")
-    parser.add_argument("--topics", metavar="FILE",
-                        help="topics file: topics_sim (default) or topics_real, or a path")
-    parser.add_argument("--params", default="mallet_mpc_node", metavar="FILE",
-                        help="node parameter file (default params/mallet_mpc_node.yaml)")
+    add_node_arguments(parser, "mallet_mpc_node")
     parser.add_argument("--rate", type=float, metavar="HZ", help="tick rate [Hz] (default 50)")
     parser.add_argument("--seed", type=int, help="seed of the candidate sampler")
     return parser

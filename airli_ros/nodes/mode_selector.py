@@ -54,6 +54,7 @@ from airli_ros.core.modes import ModeConfig, ModeInput, ModeSelector, load_mode_
 from airli_ros.core.params import load_section, param
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.nodes.common import (
+    add_node_arguments,
     QOS_STATE,
     Diagnostics,
     RateLimitedLog,
@@ -355,11 +356,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
                     "against the sim bridge. Any ModeNodeParams field can also be set with "
                     "--ros-args -p name:=value, thresholds with -p modes.NAME:=value.",
     )
-    parser.add_argument("--robot", help="robot (section of the topics file), default iiwa_1")
-    parser.add_argument("--topics", metavar="FILE",
-                        help="topics file: topics_sim (default) or topics_real, or a path")
-    parser.add_argument("--params", default="modes_node", metavar="FILE",
-                        help="node parameter file (default params/modes_node.yaml)")
+    add_node_arguments(parser, "modes_node")
     parser.add_argument("--modes", metavar="FILE",
                         help="thresholds file (default params/modes.yaml)")
     parser.add_argument("--rate", type=float, metavar="HZ",

@@ -74,6 +74,7 @@ from airli_ros.core.puck_ekf import (
 )
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.nodes.common import (
+    add_node_arguments,
     QOS_SENSOR_SUB,
     QOS_STATE,
     Diagnostics,
@@ -566,11 +567,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
                     "use_sim_time:=true against the sim bridge. Any PuckEstimatorParams "
                     "field can also be set with --ros-args -p name:=value.",
     )
-    parser.add_argument("--robot", help="robot (section of the topics file), default iiwa_1")
-    parser.add_argument("--topics", metavar="FILE",
-                        help="topics file: topics_sim (default) or topics_real, or a path")
-    parser.add_argument("--params", default="puck_estimator_node", metavar="FILE",
-                        help="node parameter file (default params/puck_estimator_node.yaml)")
+    add_node_arguments(parser, "puck_estimator_node")
     parser.add_argument("--model", choices=MODEL_CHOICES,
                         help="puck model: learned fit, physics baseline, or auto (default)")
     return parser
