@@ -856,13 +856,11 @@ class ModalContactPlanner:
         table = table if table is not None else load_table()
         robot = robot if robot is not None else load_robot()
         c = params.common
-        tracker = OpponentTracker(params.opponent)
-        shoot = (ShootContactPlanner(model, speed, shooter, params.shoot, c, table, robot, tracker)
+        shoot = (ShootContactPlanner(model, speed, shooter, params.shoot, c, table, robot,
+                                     OpponentTracker(params.opponent))
                  if shooter is not None else None)
-        planner = cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot),
-                      PreparePlanner(model, speed, params.prepare, c, table, robot))
-        planner.opponent = tracker
-        return planner
+        return cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot),
+                   PreparePlanner(model, speed, params.prepare, c, table, robot))
 
     def observe_opponent(self, t: float, pos: np.ndarray | None) -> None:
         """The opponent's mallet (base frame xy [m]) seen at ``t``; bad samples are ignored."""

@@ -417,36 +417,27 @@ class JointQpNode(Node):
         ``joint_state_jump_confirm`` states in a row agree with it (the arm really is
         there, e.g. after a sim reset), so one bad message never steers the arm.
         """
-        p = self.params
         prev = self._js_good  # the last accepted state (a bad message in between does not clear it)
-        if prev is None:
-            self._jump = None
-            self._js_good = data
-            return True
-
-        def near(a: JointStateData, b: JointStateData) -> bool:
-            # no joint gets further than its velocity limit allows in the time between
-            reach = p.joint_state_max_jump_rad + self.dq_limit * max(a.t - b.t, 0.0)
-            return bool(np.all(np.abs(a.q - b.q) <= reach))
-
-        if near(data, prev):
-            self._jump = None
-            self._js_good = data
-            return True
-        cand = self._jump
-        count = cand[1] + 1 if cand is not None and near(data, cand[0]) else 1
-        if count >= p.joint_state_jump_confirm:
-            self._jump = None
-            self.get_logger().warning(f"joint state moved {float(np.max(np.abs(data.q - prev.q))):.3f} rad "
-                                      f"at once and {count} states agree: taking it")
+        if prev is not None and not self._within_reach(data, prev):
+            cand = self._jump
+            count = cand[1] + 1 if cand is not None and self._within_reach(data, cand[0]) else 1
+            moved = float(np.max(np.abs(data.q - prev.q)))
+            if count < self.params.joint_state_jump_confirm:
+                self._jump = (data, count)
+                self._bad_input("joint_state/jump",
+                                f"max |q - q_prev| {moved:.3f} rad in {data.t - prev.t:.4f} s")
+                return False
+            self.get_logger().warning(f"joint state moved {moved:.3f} rad at once and {count} "
+                                      "states agree: taking it")
             self._diag.increment("joint_state_jumps_confirmed")
-            self._js_good = data
-            return True
-        self._jump = (data, count)
-        self._bad_input("joint_state/jump",
-                        f"max |q - q_prev| {float(np.max(np.abs(data.q - prev.q))):.3f} rad in "
-                        f"{data.t - prev.t:.4f} s")
-        return False
+        self._jump = None
+        self._js_good = data
+        return True
+
+    def _within_reach(self, a: JointStateData, b: JointStateData) -> bool:
+        """No joint of ``a`` further from ``b`` than its velocity limit allows in between."""
+        reach = self.params.joint_state_max_jump_rad + self.dq_limit * max(a.t - b.t, 0.0)
+        return bool(np.all(np.abs(a.q - b.q) <= reach))
 
     def _on_reference(self, msg: MalletReference) -> None:
         try:

@@ -181,7 +181,6 @@ class ModeSelectorNode(Node):
         self._frames = {self.topics.base_frame} | ({""} if p.accept_empty_frame else set())
         self.agent_config = load_agent_config(p.agent_file)
         self._task = p.task
-        self._shoot = shoot_allowed(self.agent_config, p.task)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._belief: _Belief | None = None
         self._last_tick_t: float | None = None
@@ -220,9 +219,9 @@ class ModeSelectorNode(Node):
         for prm in params:
             if prm.name == "task" and prm.value != self._task:
                 self._task = str(prm.value)
-                self._shoot = shoot_allowed(self.agent_config, self._task)
+                shoot = shoot_allowed(self.agent_config, self._task)
                 self.get_logger().info(f"task hint {self._task}: SHOOT "
-                                       f"{'allowed' if self._shoot else 'held back (goes HOME)'}")
+                                       f"{'allowed' if shoot else 'held back (goes HOME)'}")
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------- inputs
