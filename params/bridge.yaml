@@ -9,7 +9,7 @@
 
 sim:
   agent_dt: 0.02              # [s] one control period: step() length, referee and built-in opponent rate (= referee.agent_dt)
-  block_commands_while_homing: true  # a robot sent home (goal, fault) ignores commands until it is there
+  block_commands_while_homing: false  # true: a robot sent home (goal, fault) ignores commands until it is there (its controller then plans from commands that were never executed, and the first one after the move jerks the arm); false: a commanded robot's next command ends the move home
 
 physics:
   timestep: 0.001             # [s] physics step (1 kHz)
@@ -32,8 +32,10 @@ controller:
   kp: [1500, 1500, 1200, 1200, 1000, 1000, 500]   # [N m/rad] PD position gains J1..J7
   kd: [60, 80, 60, 30, 10, 1, 0.5]                 # [N m s/rad] PD velocity gains J1..J7
   velocity_filter_gain: 0.274   # [-] observed dq = 0.274 new + 0.726 old, per 1 ms step
-  min_horizon: 0.015            # [s] a command closer than this in time (it came late) is reached in this time:
-                                #     a late command is never rushed (lockstep commands span 0.02 s)
+  min_horizon: 0.003            # [s] a command closer than this in time (it came late) is reached in this time.
+                                #     A late command's cubic starts where the command was meant to start (its
+                                #     stamp) and the arm follows the previous command's continuation until it
+                                #     comes, so it is only a small correction (lockstep commands span 0.02 s)
   home_speed_fraction: 0.5      # [-] peak joint speed of a move home, fraction of the velocity limit
   home_min_duration: 0.5        # [s] shortest move home
   run_out_decel: [8.0, 8.0, 10.0, 10.0, 12.0, 15.0, 15.0]  # [rad/s^2] a segment that ends with no next command

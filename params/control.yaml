@@ -73,7 +73,7 @@ joint_qp:
   z_margin: 0.006           # [m] kept inside the EE height band (0.1645 +- 0.02)
   xy_margin: 0.002          # [m] kept inside the EE x/y bounds
   link_z_margin: 0.01       # [m] wrist/elbow kept above link_z_min_base
-  start_from_command_tol: 0.05  # [rad] plan from the previous command when the measured q is this close (max over joints)
+  start_from_command_tol: 0.15  # [rad] plan from the previous command when the measured q is this close (max over joints; the measurement lags by the joint-state latency)
   linearisation_passes: 2   # [-] re-solves with tightened bounds when the exact FK of the step breaks a bound
   watchdog_timeout: 0.1     # [s] no fresh reference for this long: brake
   eps_abs: 1.0e-8           # [-] proxsuite absolute tolerance

@@ -75,6 +75,11 @@ nodes:
     profiles:
       sim:
         args: [--clock-mode, "{clock_mode}", --task, "{task}", --seed, "{seed}", --topics, "{topics_file}"]
+        # Joint states and /clock at 250 Hz, not the real robot's 1 kHz: each 1 kHz stream
+        # costs every subscriber about 10 % of a core in rclpy (0.1 ms a message), and with
+        # four joint-state readers and five clock readers a 2-core machine is saturated
+        # (late bridge ticks, late commands, limits broken). See NOTES.md.
+        params: {joint_state_rate_hz: 250.0, clock_rate_hz: 250.0}
   puck_estimator:
     module: airli_ros.nodes.puck_estimator
     namespace: "/{robot}"

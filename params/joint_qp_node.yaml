@@ -28,6 +28,7 @@ start_paused: false             # true: come up PAUSED, holding the arm until ~/
 approach_speed_fraction: 0.25   # [-] joint speed limits are scaled by this after ~/start until the reference is reached (1.0: no approach phase)
 approach_pos_tol_m: 0.01        # [m] the approach ends when the mallet is this close to a resting reference ...
 approach_rest_speed_mps: 0.02   # [m/s] ... the reference is slower than this (the MPC's go-to home is done) and every commanded joint speed is below hold_speed_tol_rad_s (posture reached)
+continuation: true              # a second trajectory point 40 ms ahead: the command continued one period at its own acceleration (velocity clipped to the limits), which the robot's controller follows when the next command comes late (without it the arm runs out to rest, or a JTC holds the last point)
 resync_tol_rad: 0.2             # [rad] a measured joint position this far from the last command (max over joints; tracking lags by hundredths) is a teleport (sim reset, the sim's homing): the controller restarts from the measurement
 hold_speed_tol_rad_s: 0.05      # [rad/s] braking (pause, stop, watchdog, bad input): once every commanded joint speed is below this, the node holds that position with dq = 0 (no null-space creep)
 joint_state_timeout_s: 0.05     # [s] a joint state older than this (stamp vs ROS time) is stale: the last command is decelerated

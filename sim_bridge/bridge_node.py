@@ -36,6 +36,13 @@ Clock modes (``clock_mode``):
 * ``fast``: the physics runs as fast as it can (a zero-period timer, one step per
   call), publishing as it goes; nodes follow on ``/clock``.
 
+Commands. A JointTrajectory's point is due ``time_from_start`` after the header stamp
+(a zero stamp: after its arrival), as with a joint trajectory controller: the low-level
+controller runs a cubic from its desired state to the point, reached no sooner than
+``min_horizon`` from now. A late command is therefore not stretched in time. A second
+point is the command's continuation: when the first is reached before a newer command
+has come, the arm goes on to it (otherwise it runs out to rest).
+
 Bad commands (message level: empty points, wrong names or lengths, NaN/inf,
 negative or too long ``time_from_start``, stale / future / out-of-order stamps;
 physics level, by the sim: beyond limits, stale, out of order, homing) are
@@ -105,7 +112,7 @@ from airli_ros.nodes.convert import (
     tf_to_msg,
     yaw_to_quat,
 )
-from sim_bridge.referee import TASKS
+from sim_bridge.referee import TASKS, describe_violation
 from sim_bridge.sim import AirHockeySim, JointCommand, SimObservation, load_sim_config
 
 __all__ = [
@@ -123,6 +130,10 @@ CLOCK_MODES = ("realtime", "lockstep", "fast")
 MOCAP_OUTPUTS = ("pose", "tf", "both")
 ROBOTS = AirHockeySim.ROBOTS
 OURS, THEIRS = ROBOTS
+
+# A command stamped at most this long before the sim's present counts as on time (the
+# stamp's nanosecond rounding); later ones are due time_from_start after their stamp.
+_ON_TIME_S = 1e-6
 
 # Independent random streams of one episode seed (identifiers, not tuned values).
 _MOCAP_STREAM = 1
@@ -470,6 +481,12 @@ class BridgeNode(Node):
             self._diag.increment(f"events/{ev.kind}")
             if ev.kind in ("goal", "fault", "fault_point", "episode_end"):
                 self.get_logger().info(f"t={ev.t:.3f}s {ev.kind} {ev.side} {ev.detail}".rstrip())
+            elif ev.kind == "penalty" and ev.detail != "compute_time" and ev.side in ROBOTS:
+                what = describe_violation(self.sim.check_state(ev.side), self.sim.robot, ev.detail)
+                self.get_logger().warn(
+                    f"t={ev.t:.3f}s {ev.side} broke the {ev.detail} limit: {what} (first time "
+                    f"this episode; later steps are counted in the diagnostics, "
+                    f"{ev.side}/violations/{ev.detail})")
         status = self.sim.observe().status
         if status.state == "done":
             self._state = "done"
@@ -600,8 +617,21 @@ class BridgeNode(Node):
         if horizon > p.command_max_horizon_s:
             self._reject(robot, "bad_time", f"time_from_start {horizon:.3f} s")
             return
-        res = self.sim.set_command(robot, JointCommand(q=data.q, dq=data.dq,
-                                                       t_target=self.sim.t + horizon))
+        t_target = self.sim.t + horizon
+        t_start = None
+        if data.t != 0.0:
+            # as a joint trajectory controller does: the point is due time_from_start after
+            # the header stamp, so a command that comes late is not stretched (and two that
+            # come bunched together do not ask for twice the speed)
+            late = self.ros_time_s() - data.t
+            if late > _ON_TIME_S:
+                t_target -= late
+                t_start = self.sim.t - late
+        cmd = JointCommand(q=data.q, dq=data.dq, t_target=t_target, t_start=t_start)
+        if data.next_q is not None:
+            cmd = dataclasses.replace(cmd, next_q=data.next_q, next_dq=data.next_dq,
+                                      next_t_target=t_target + data.next_time_from_start - horizon)
+        res = self.sim.set_command(robot, cmd)
         if not res.accepted:
             self._reject(robot, res.reason)
             return
@@ -706,6 +736,10 @@ class BridgeNode(Node):
         if self.params.clock_mode == "realtime":
             d.set("realtime_rate_hz", stats["rate_hz"])
             d.set("realtime_late_fraction", stats["late_fraction"])
+        board = self.sim.referee.status
+        for robot in ROBOTS:
+            for kind, steps in board.violations[robot].items():
+                d.set(f"{robot}/violations/{kind}", int(steps))
 
 
 # ----------------------------------------------------------------------- entry points

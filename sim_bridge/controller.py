@@ -156,6 +156,8 @@ class JointTrackingController:
         # per robot, Python floats (cheaper than numpy scalars in the 1 kHz loop)
         self._t0 = [0.0] * n_rob
         self._t_end = [-math.inf] * n_rob  # -inf: holding
+        # the current command's continuation (q, dq, time), followed if no newer one comes
+        self._then: list[tuple[np.ndarray, np.ndarray, float] | None] = [None] * n_rob
         self._hermite_T = math.nan
         self._hermite = np.eye(4)
         self._next_switch = math.inf
@@ -205,15 +207,27 @@ class JointTrackingController:
         for i, q in enumerate(q_hold):
             self._set_hold(i, np.asarray(q, dtype=float))
         self._t0 = [float(t)] * self._n_robots
+        self._then = [None] * self._n_robots
         self._next_switch = math.inf
         self._dq_filt[:] = self._qvel
         self._n_block = 0
 
     def desired(self, robot: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Desired (q, dq) [rad, rad/s] of robot number ``robot`` at time ``t`` [s] (copies)."""
+        self._run_out_until(t)
         out = np.empty((2, N_ARM))
         self._desired_into(robot, t, out)
         return out[0], out[1]
+
+    def _run_out_until(self, t: float) -> None:
+        """Switch segments that ended before ``t`` to their run-out (then hold) now.
+
+        The switch is otherwise made lazily when the steps reach it; a command or a
+        query between steps must see the run-out's state, not the ended segment's
+        end position at rest (which would start the next cubic from zero velocity).
+        """
+        while t > self._next_switch + _TIME_EPS:
+            self._switch_holds(t)
 
     def _desired_into(self, robot: int, t: float, out: np.ndarray) -> None:
         """Write the desired q (row 0) and dq (row 1) at ``t`` into ``out`` (2, 7)."""
@@ -232,22 +246,37 @@ class JointTrackingController:
         np.dot(pw, self._coef[robot], out=out)
 
     def set_target(self, robot: int, q: np.ndarray, dq: np.ndarray, t_target: float,
-                   t_now: float) -> None:
+                   t_now: float,
+                   then: tuple[np.ndarray, np.ndarray, float] | None = None,
+                   t_start: float | None = None) -> None:
         """Start a cubic from the desired state at ``t_now`` to (q, dq) at ``t_target``.
 
         The caller validates the command (finite, within limits, in the future); a
-        target closer than ``min_horizon`` is given ``min_horizon``.
+        target closer than ``min_horizon`` is given ``min_horizon``. ``then`` (q, dq,
+        time) is the command's continuation: when the segment ends with no newer
+        command, a cubic on to it follows (instead of the run-out to rest).
+        ``t_start`` (a command that came late: the time it was meant to start, before
+        ``t_now``) starts the cubic from the desired state then, when the current
+        segment already covered that time, so the arm continues on the path the
+        command planned instead of a compressed one.
         """
+        self._then[robot] = then
         states = self._states                  # rows: q0, v0, q1, v1
-        self._desired_into(robot, t_now, states[:2])
+        t_now = float(t_now)
+        self._run_out_until(t_now)
+        t0 = t_now
+        if (t_start is not None and t_start < t_now - _TIME_EPS
+                and t_start >= self._t0[robot] - _TIME_EPS):
+            t0 = float(t_start)
+        self._desired_into(robot, t0, states[:2])
         states[2] = q
         states[3] = dq
-        T = max(float(t_target) - float(t_now), self.config.min_horizon)
+        T = max(float(t_target) - t0, t_now + self.config.min_horizon - t0)
         if T != self._hermite_T:  # commands nearly always span the same 20 ms
             self._hermite = _DERIVATIVES @ _hermite_to_cubic(T)
             self._hermite_T = T
-        self._t0[robot] = float(t_now)
-        self._t_end[robot] = float(t_now) + T
+        self._t0[robot] = t0
+        self._t_end[robot] = t0 + T
         self._load_rows(robot, np.dot(self._hermite, states, out=self._segment))
         self._update_next_switch()
 
@@ -292,7 +321,8 @@ class JointTrackingController:
         return self.desired(robot, math.inf)[0]
 
     def _switch_holds(self, t: float) -> None:
-        """Segments that ended before ``t`` with no next command: run out to rest, then hold.
+        """Segments that ended before ``t`` with no next command: on to the command's
+        continuation point when it has one, else run out to rest, then hold.
 
         A segment ending in motion (the next command is late) continues as a constant
         deceleration to rest (``run_out_decel``), as the robot's trajectory controller
@@ -302,7 +332,14 @@ class JointTrackingController:
             t_end = self._t_end[i]
             if not -math.inf < t_end < t - _TIME_EPS:
                 continue
-            q1, v1 = self.desired(i, t_end)
+            then = self._then[i]
+            if then is not None and then[2] > t_end + _TIME_EPS:
+                self.set_target(i, then[0], then[1], then[2], t_end)
+                continue
+            self._then[i] = None
+            out = np.empty((2, N_ARM))
+            self._desired_into(i, t_end, out)
+            q1, v1 = out[0], out[1]
             T = float(np.max(np.abs(v1) / self._run_out_decel))
             if T <= self.config.min_horizon:
                 self._set_hold(i, q1)

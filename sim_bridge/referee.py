@@ -282,6 +282,26 @@ def constraint_violations(state: RobotCheckState, robot: RobotParams) -> tuple[s
     return _violations(state, _Limits.of(robot))
 
 
+def describe_violation(state: RobotCheckState, robot: RobotParams, kind: str) -> str:
+    """What of ``state`` breaks the ``kind`` constraint, in words (for a log line)."""
+    lim = _Limits.of(robot)
+    ee = _vector(state.ee_pos_base, 3)
+    if kind == "ee_position":
+        return (f"EE at ({ee[0]:.3f}, {ee[1]:.3f}, {ee[2]:.3f}) m: x >= {lim.ee_x_min:.3f}, "
+                f"|y| <= {lim.ee_y_abs_max:.3f}, |z - {lim.ee_z:.3f}| <= {lim.ee_z_tol:.3f}")
+    if kind == "wrist_elbow":
+        wz, ez = _vector(state.wrist_pos_base, 3)[2], _vector(state.elbow_pos_base, 3)[2]
+        return f"wrist z {wz:.3f} m, elbow z {ez:.3f} m: both >= {lim.link_z_min:.3f}"
+    if kind in ("joint_position", "joint_velocity"):
+        values = _vector(state.q if kind == "joint_position" else state.dq, 7)
+        bounds = np.array(lim.q_max if kind == "joint_position" else lim.dq_max)
+        bad = [i for i in range(7) if not abs(values[i]) <= bounds[i]]
+        unit = "rad" if kind == "joint_position" else "rad/s"
+        return ", ".join(f"joint {i + 1} {values[i]:+.3f} {unit} (limit {bounds[i]:.3f})"
+                         for i in bad)
+    return kind
+
+
 def compute_time_penalty(times_s: Sequence[float], config: RefereeConfig) -> float:
     """[points] compute-time penalty of one chunk from the agent's compute times [s].
 

@@ -107,7 +107,14 @@ class JointCommand:
 
     q: np.ndarray        # (7,) [rad] target position at t_target
     dq: np.ndarray       # (7,) [rad/s] target velocity at t_target
-    t_target: float      # [s] sim time at which (q, dq) is to be reached (receive time + 0.02)
+    t_target: float      # [s] sim time at which (q, dq) is to be reached (stamp + time_from_start)
+    # an optional continuation: reached at next_t_target if no newer command came by then
+    next_q: np.ndarray | None = None
+    next_dq: np.ndarray | None = None
+    next_t_target: float = math.inf
+    # [s] when the command was meant to start (its stamp); None: now. A late command's
+    # cubic starts from the desired state then (see JointTrackingController.set_target)
+    t_start: float | None = None
 
 
 @dataclass(frozen=True)
@@ -326,6 +333,10 @@ class AirHockeySim:
             return CommandResult(False, "invalid")
         if q.shape != (N_ARM,) or dq.shape != (N_ARM,):
             return CommandResult(False, "wrong_length")
+        if cmd.next_q is not None or cmd.next_dq is not None:
+            res = self._validate_next(cmd, t_target)
+            if not res.accepted:
+                return res
         both = np.concatenate((q, dq))
         # one comparison passes every valid command (NaN fails it); the reasons only on failure
         if not ((np.abs(both) <= self._qdq_lim).all() and math.isfinite(t_target)):
@@ -340,6 +351,25 @@ class AirHockeySim:
             return CommandResult(False, "not_external")
         return CommandResult(True, "")
 
+    def _validate_next(self, cmd: JointCommand, t_target: float) -> CommandResult:
+        """The continuation point: both arrays, within the limits, after the first point."""
+        try:
+            q = np.asarray(cmd.next_q, dtype=float)
+            dq = np.asarray(cmd.next_dq, dtype=float)
+            t_next = float(cmd.next_t_target)
+        except Exception:  # noqa: BLE001 -- answers instead of raising
+            return CommandResult(False, "invalid")
+        if q.shape != (N_ARM,) or dq.shape != (N_ARM,):
+            return CommandResult(False, "wrong_length")
+        both = np.concatenate((q, dq))
+        if not (np.isfinite(both).all() and math.isfinite(t_next)):
+            return CommandResult(False, "nan")
+        if not (np.abs(both) <= self._qdq_lim).all():
+            return CommandResult(False, "beyond_limits")
+        if not t_next > t_target:
+            return CommandResult(False, "out_of_order")
+        return CommandResult(True, "")
+
     def set_command(self, robot: str, cmd: JointCommand) -> CommandResult:
         """Take ``cmd`` as ``robot``'s new target, or reject it and keep the last valid one."""
         res = self.validate_command(robot, cmd)
@@ -348,15 +378,21 @@ class AirHockeySim:
             if self.config.sim.block_commands_while_homing and self.t < self._homing_until[i]:
                 res = CommandResult(False, "homing")
             else:
+                then = None
+                if cmd.next_q is not None and cmd.next_dq is not None:
+                    then = (np.asarray(cmd.next_q, dtype=float),
+                            np.asarray(cmd.next_dq, dtype=float), float(cmd.next_t_target))
                 self._apply(i, np.asarray(cmd.q, dtype=float), np.asarray(cmd.dq, dtype=float),
-                            float(cmd.t_target))
+                            float(cmd.t_target), then, cmd.t_start)
         if not res.accepted:
             counts = self.reject_counts.setdefault(robot if isinstance(robot, str) else "?", {})
             counts[res.reason] = counts.get(res.reason, 0) + 1
         return res
 
-    def _apply(self, i: int, q: np.ndarray, dq: np.ndarray, t_target: float) -> None:
-        self._ctl.set_target(i, q, dq, t_target, self.t)
+    def _apply(self, i: int, q: np.ndarray, dq: np.ndarray, t_target: float,
+               then: tuple[np.ndarray, np.ndarray, float] | None = None,
+               t_start: float | None = None) -> None:
+        self._ctl.set_target(i, q, dq, t_target, self.t, then=then, t_start=t_start)
         self._last_t_target[i] = t_target
 
     # ----------------------------------------------------------------- stepping
@@ -541,6 +577,13 @@ class AirHockeySim:
         self.data.qpos[self._puck_q] = pos
         self.data.qvel[self._puck_v] = vel
         self._fresh_level = 0
+
+    def check_state(self, robot: str) -> RobotCheckState:
+        """What the referee checks of ``robot`` now (copies)."""
+        c = self._check_states()[robot]
+        return RobotCheckState(q=c.q.copy(), dq=c.dq.copy(), ee_pos_base=c.ee_pos_base.copy(),
+                               wrist_pos_base=c.wrist_pos_base.copy(),
+                               elbow_pos_base=c.elbow_pos_base.copy())
 
     def desired(self, robot: str) -> tuple[np.ndarray, np.ndarray]:
         """The low-level controller's desired (q, dq) of ``robot`` now (copies)."""

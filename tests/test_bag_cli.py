@@ -210,7 +210,7 @@ def test_record_sim_is_a_lockstep_run_of_the_whole_graph(tmp_path: Path) -> None
     clock = [m.msg.clock.sec + m.msg.clock.nanosec * 1e-9 for m in read_bag(path, ["/clock"])]
     np.testing.assert_allclose(clock, 1.0 + 0.02 * np.arange(11), atol=1e-12)  # 50 Hz, from 1 s
     info = bag_info(path)
-    assert info.topic(JS_TOPIC).count == 201  # 1 kHz, t = 1.000 .. 1.200
+    assert info.topic(JS_TOPIC).count == 51  # 250 Hz (the sim profile), t = 1.000 .. 1.200
     # 120 Hz mocap sampled at the first 1 ms step of each slot, published 5 ms later: the
     # sample of 200 ms comes after the end
     tf = [m.msg.transforms[0].header.stamp for m in read_bag(path, ["/tf"])]

@@ -221,17 +221,19 @@ class FakeMpc:
 def check_command(
     cmd: JointTrajectory, t: float, names: tuple[str, ...]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The message is one point 20 ms ahead, stamped with the tick, within 0.95 of every limit."""
+    """The message is a point 20 ms ahead (and its continuation 40 ms ahead), stamped with
+    the tick, every point within 0.95 of every limit."""
     assert from_stamp(cmd.header.stamp) == pytest.approx(t, abs=1e-9)
-    assert tuple(cmd.joint_names) == names and len(cmd.points) == 1
+    assert tuple(cmd.joint_names) == names and len(cmd.points) in (1, 2)
+    for k, pt in enumerate(cmd.points):
+        assert from_duration(pt.time_from_start) == pytest.approx((k + 1) * QP_CFG.dt, abs=1e-9)
+        q, dq = np.array(pt.positions), np.array(pt.velocities)
+        assert q.shape == (7,) and dq.shape == (7,)
+        assert np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
+        assert np.all(np.abs(q) <= Q_LIM + 1e-12), q
+        assert np.all(np.abs(dq) <= DQ_LIM + 1e-12), dq
     pt = cmd.points[0]
-    assert from_duration(pt.time_from_start) == pytest.approx(QP_CFG.dt, abs=1e-9)
-    q, dq = np.array(pt.positions), np.array(pt.velocities)
-    assert q.shape == (7,) and dq.shape == (7,)
-    assert np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
-    assert np.all(np.abs(q) <= Q_LIM + 1e-12), q
-    assert np.all(np.abs(dq) <= DQ_LIM + 1e-12), dq
-    return q, dq
+    return np.array(pt.positions), np.array(pt.velocities)
 
 
 def check_referee(q: np.ndarray) -> None:

@@ -85,7 +85,7 @@ def test_golden_bag_is_small_and_shows_its_behaviour(name: str) -> None:
     assert path.stat().st_size < 5e6
     stats = scan_channels(path)
     assert all(stats[t].count > 0 for t in OUTPUTS)  # inputs and outputs of the full graph
-    assert stats[TOPICS.joint_states].count > 1000  # >= 1 s of 1 kHz joint states
+    assert stats[TOPICS.joint_states].count > 250  # >= 1 s of the sim profile's 250 Hz joint states
     modes = {m.msg.mode for m in read_bag(path, [MODE])}
     assert int(SHOWS[name]) in modes
 

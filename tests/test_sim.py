@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from sim_bridge.sim import AirHockeySim, JointCommand
+from sim_bridge.sim import AirHockeySim, JointCommand, load_sim_config
 from sim_bridge.tasks import sample_task_start
 
 
@@ -178,7 +179,11 @@ def test_same_seed_and_commands_give_bit_identical_states(sim: AirHockeySim) -> 
     assert q4.shape == q1.shape
 
 
-def test_goal_through_the_sim_restarts_the_puck_and_sends_robots_home(sim: AirHockeySim) -> None:
+@pytest.mark.parametrize("block", [True, False])
+def test_goal_through_the_sim_restarts_the_puck_and_sends_robots_home(block: bool) -> None:
+    cfg = load_sim_config()
+    sim = AirHockeySim(dataclasses.replace(
+        cfg, sim=dataclasses.replace(cfg.sim, block_commands_while_homing=block)))
     sim.reset("match", 0)
     sim.set_puck((0.6, 0.088), (2.0, 0.0))  # beside iiwa_2's mallet, into its goal
     events = []
@@ -194,9 +199,10 @@ def test_goal_through_the_sim_restarts_the_puck_and_sends_robots_home(sim: AirHo
     np.testing.assert_allclose(obs.puck_pos_table[:2], restart, atol=1e-9)
     np.testing.assert_array_equal(obs.puck_vel_table, np.zeros(3))
     assert restart[0] > 0.0  # the conceding robot's (iiwa_2's) half gets the puck
-    # both robots are on their way home; commands wait until they are there
+    # both robots are on their way home; with blocking, commands wait until they are
+    # there (else a command ends the move home at once)
     res = sim.set_command("iiwa_1", _hold(sim))
-    assert (res.accepted, res.reason) == (False, "homing")
+    assert (res.accepted, res.reason) == ((False, "homing") if block else (True, ""))
     for _ in range(60):
         sim.step()
     assert sim.set_command("iiwa_1", _hold(sim)).accepted

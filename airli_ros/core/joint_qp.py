@@ -62,6 +62,8 @@ I_SOFT = N_JOINTS + 1
 _BOX_NAMES = tuple(f"box_{i + 1}" for i in range(N_JOINTS))
 _ACC_LO_NAMES = tuple(f"acc_{i + 1}_lo" for i in range(N_JOINTS))
 _ACC_HI_NAMES = tuple(f"acc_{i + 1}_hi" for i in range(N_JOINTS))
+# A tick this close to the previous command's time is on its slot (clock-stamp rounding).
+_ON_SLOT_S = 1e-6
 
 
 @dataclass(frozen=True)
@@ -610,9 +612,12 @@ class JointQpController:
     ) -> tuple[np.ndarray, np.ndarray]:
         """The (q, dq) the step starts from.
 
-        The previous command when it is for now and the measurement agrees with it:
-        the low-level controller interpolates from its own desired state, so planning
-        from it keeps consecutive commands consistent. Otherwise the measurement.
+        The previous command when it is for (about) now and the measurement agrees with
+        it: the low-level controller interpolates from its own desired state, so planning
+        from it keeps consecutive commands consistent. A tick off its slot by
+        ``t - t_cmd`` starts from the command moved on at its velocity by that much: a
+        tick that comes early would otherwise ask for more than one step of motion in
+        one step. Otherwise the measured position with the commanded velocity.
         """
         cfg = self.config
         if (
@@ -621,9 +626,13 @@ class JointQpController:
             and self._t_cmd is not None
             and abs(self._t_cmd - t) <= 0.5 * cfg.dt
         ):
-            if float(np.max(np.abs(q - self._q_cmd))) <= cfg.start_from_command_tol:
-                return self._q_cmd.copy(), self._dq_cmd.copy()
-            return q, self._dq_cmd.copy()
+            if float(np.max(np.abs(q - self._q_cmd))) > cfg.start_from_command_tol:
+                return q, self._dq_cmd.copy()
+            q0 = self._q_cmd.copy()
+            off = t - self._t_cmd
+            if abs(off) > _ON_SLOT_S:
+                q0 = np.clip(q0 + off * self._dq_cmd, -self._q_lim, self._q_lim)
+            return q0, self._dq_cmd.copy()
         return q, np.clip(dq, -self._dq_lim, self._dq_lim)
 
     def step(

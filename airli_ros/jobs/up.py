@@ -16,7 +16,7 @@ the real set then).
 Processes: each node is its own process (``python -m MODULE ARGS --ros-args -r
 __ns:=NS -p use_sim_time:=... -p KEY:=VALUE``) in its own process group, with a
 parent-death signal so that no node outlives a killed launcher; ``--compose`` runs
-them all in one process on one EventsExecutor. Readiness, seen by the launcher's own
+our nodes in one process on one EventsExecutor (the sim bridge keeps its own). Readiness, seen by the launcher's own
 hidden node: a node is *up* once (1) it is in the ROS graph as a new instance (its
 /rosout and /parameter_events publishers carry endpoint GIDs that were not there
 when the process started, so the lingering graph entry of a killed instance does not
@@ -160,6 +160,8 @@ class NodeLaunch:
         args: command-line options before ``--ros-args``.
         params: ROS parameters (name, value as YAML text).
         use_sim_time: run on ``/clock``.
+        clock_source: publishes ``/clock`` (the sim bridge); ``--compose`` keeps it in a
+            process of its own, as the robot it stands in for is.
     """
 
     name: str
@@ -168,6 +170,7 @@ class NodeLaunch:
     args: tuple[str, ...]
     params: tuple[tuple[str, str], ...]
     use_sim_time: bool
+    clock_source: bool = False
 
     @property
     def fq_name(self) -> str:
@@ -279,7 +282,8 @@ def resolve_nodes(graph: GraphConfig, profile: str, values: Mapping[str, str]
                        for k, v in (spec.get("params") or {}).items())
         out.append(NodeLaunch(name=name, module=str(entry["module"]), namespace=namespace,
                               args=args, params=params,
-                              use_sim_time=prof.use_sim_time and not clock_source))
+                              use_sim_time=prof.use_sim_time and not clock_source,
+                              clock_source=clock_source))
     return out
 
 
@@ -613,7 +617,13 @@ class _Launcher:
     def _make_procs(self, available: list[NodeLaunch]) -> None:
         tail = self.o.launcher.stderr_tail_lines
         if self.o.compose and available:
-            self.procs = [_Proc("composed", available, compose_command(available), tail)]
+            # our nodes share one process; the clock source (the sim bridge, which stands
+            # in for the robot and its tracker) keeps its own
+            own = [n for n in available if n.clock_source]
+            ours = [n for n in available if not n.clock_source]
+            self.procs = [_Proc(n.name, [n], child_command(n), tail) for n in own]
+            if ours:
+                self.procs.append(_Proc("composed", ours, compose_command(ours), tail))
         else:
             self.procs = [_Proc(n.name, [n], child_command(n), tail) for n in available]
 
@@ -1072,7 +1082,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--i-understand-this-moves-the-robot", action="store_true",
                    dest="confirm_real", help="real: confirm that this commands the robot arm")
     p.add_argument("--compose", action="store_true",
-                   help="run every node in one process on one executor")
+                   help="run our nodes in one process on one executor (the sim bridge keeps "
+                        "its own)")
     p.add_argument("--only", metavar="NAMES", help="start only these nodes (comma separated)")
     p.add_argument("--restart", action="store_true", help="start a node again when it dies")
     p.add_argument("--record", metavar="PATH", help="record the profile's bag topics to PATH")

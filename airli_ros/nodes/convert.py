@@ -195,6 +195,9 @@ class JointCommandData:
         q: (n,) [rad] target positions.
         dq: (n,) [rad/s] target velocities.
         time_from_start: [s] horizon of the target (the controller's 20 ms period).
+        next_q, next_dq, next_time_from_start: an optional second point, the
+            continuation the controller follows when the next command is late (None:
+            one point).
     """
 
     t: float
@@ -202,10 +205,14 @@ class JointCommandData:
     q: np.ndarray
     dq: np.ndarray
     time_from_start: float
+    next_q: np.ndarray | None = None
+    next_dq: np.ndarray | None = None
+    next_time_from_start: float = 0.0
 
 
 def joint_command_to_msg(data: JointCommandData) -> JointTrajectory:
-    """JointCommandData -> trajectory_msgs/JointTrajectory with one point."""
+    """JointCommandData -> trajectory_msgs/JointTrajectory with one point (two with a
+    continuation)."""
     msg = JointTrajectory()
     msg.header.stamp = to_stamp(data.t)
     msg.joint_names = list(data.names)
@@ -214,18 +221,26 @@ def joint_command_to_msg(data: JointCommandData) -> JointTrajectory:
     point.velocities = _f64(data.dq)
     point.time_from_start = to_duration(data.time_from_start)
     msg.points = [point]
+    if data.next_q is not None and data.next_dq is not None:
+        after = JointTrajectoryPoint()
+        after.positions = _f64(data.next_q)
+        after.velocities = _f64(data.next_dq)
+        after.time_from_start = to_duration(data.next_time_from_start)
+        msg.points.append(after)
     return msg
 
 
 def joint_command_from_msg(
     msg: JointTrajectory, names: Sequence[str]
 ) -> tuple[JointCommandData | None, str]:
-    """Check a JointTrajectory command message and turn its first point into a command.
+    """Check a JointTrajectory command message and turn its first point (and a second
+    one, the continuation, when present) into a command.
 
     Message-level checks only (what the physics cannot see): points present,
     the joint names are exactly ``names`` (any order), positions and velocities
-    one per joint, finite, ``time_from_start`` not negative. Limits and timing
-    against the robot are the controller's checks.
+    one per joint, finite, ``time_from_start`` not negative (and increasing from the
+    first point to the second). Limits and timing against the robot are the
+    controller's checks. Points after the second are ignored.
 
     Args:
         msg: the received message.
@@ -240,22 +255,29 @@ def joint_command_from_msg(
     got = list(msg.joint_names)
     if len(got) != len(set(got)) or set(got) != set(names):
         return None, "wrong_names"
-    point = msg.points[0]
     n = len(got)
-    if len(point.positions) != n or len(point.velocities) != n:
-        return None, "wrong_length"
-    q, dq = _vec(point.positions), _vec(point.velocities)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-        return None, "nan"
-    horizon = from_duration(point.time_from_start)
-    if horizon < 0.0:
-        return None, "bad_time"
+    order = None
     if got != list(names):
         index = {name: i for i, name in enumerate(got)}
         order = [index[name] for name in names]
-        q, dq = q[order], dq[order]
+    points = []
+    for point in msg.points[:2]:
+        if len(point.positions) != n or len(point.velocities) != n:
+            return None, "wrong_length"
+        q, dq = _vec(point.positions), _vec(point.velocities)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            return None, "nan"
+        horizon = from_duration(point.time_from_start)
+        if horizon < 0.0 or not math.isfinite(horizon) or (points and horizon <= points[0][2]):
+            return None, "bad_time"
+        if order is not None:
+            q, dq = q[order], dq[order]
+        points.append((q, dq, horizon))
+    q, dq, horizon = points[0]
+    nxt = points[1] if len(points) > 1 else (None, None, 0.0)
     return JointCommandData(t=from_stamp(msg.header.stamp), names=tuple(names), q=q, dq=dq,
-                            time_from_start=horizon), ""
+                            time_from_start=horizon, next_q=nxt[0], next_dq=nxt[1],
+                            next_time_from_start=nxt[2]), ""
 
 
 # ------------------------------------------------------------------ mocap poses

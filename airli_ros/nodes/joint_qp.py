@@ -146,6 +146,8 @@ class JointQpNodeParams:
         0.01, unit="m", lo=0.0001, hi=1.0, doc="approach ends this close to the reference")
     approach_rest_speed_mps: float = param(
         0.02, unit="m/s", lo=0.0, hi=1.0, doc="approach ends at a reference slower than this")
+    continuation: bool = param(
+        True, doc="a second trajectory point: the command continued one period on")
     resync_tol_rad: float = param(
         0.2, unit="rad", lo=0.01, hi=10.0, doc="measured q this far from the last command: restart")
     hold_speed_tol_rad_s: float = param(
@@ -778,8 +780,21 @@ class JointQpNode(Node):
             self._log.warn("no_command", "no joint state yet: nothing safe to command" if no_state
                            else f"command outside the limits, not sent: q {q_cmd}, dq {dq_cmd}")
             return False
+        dt = self.qp_config.dt
+        q_next = dq_next = None
+        if self.params.continuation:
+            # the command continued one more period at its own acceleration (velocity
+            # inside the limits): what the robot's controller follows when the next
+            # command comes late, in place of a stop or a run-out
+            prev = self._last_cmd
+            acc = (dq_cmd - prev[1]) / dt if prev is not None else np.zeros_like(dq_cmd)
+            dq_next = np.clip(dq_cmd + dt * acc, -self.dq_limit, self.dq_limit)
+            q_next = q_cmd + 0.5 * dt * (dq_cmd + dq_next)
+            if not bool(np.all(np.abs(q_next) <= self.q_limit)):
+                q_next = dq_next = None
         self._cmd_pub.publish(joint_command_to_msg(JointCommandData(
-            t=t, names=self._names, q=q_cmd, dq=dq_cmd, time_from_start=self.qp_config.dt)))
+            t=t, names=self._names, q=q_cmd, dq=dq_cmd, time_from_start=dt,
+            next_q=q_next, next_dq=dq_next, next_time_from_start=2.0 * dt)))
         self._last_pub_t = t
         self._last_cmd = (q_cmd.copy(), dq_cmd.copy())
         self._diag.increment("commands")

@@ -1,0 +1,139 @@
+"""Commands that come late: the low-level controller follows the plan, not a distorted one.
+
+In realtime the joint command reaches the robot a few milliseconds after its stamp, and
+sometimes after the previous command's point was already reached. The controller must
+then (1) carry on from where the arm is going (the run-out or the command's continuation,
+never the ended segment's end position at rest), and (2) start the late command's cubic
+where the command was meant to start, so that the arm moves on the planned path instead of
+a compressed one that overshoots the velocity limits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from airli_ros.nodes import convert as cv
+from sim_bridge.referee import RobotCheckState, describe_violation
+from sim_bridge.sim import AirHockeySim, JointCommand
+
+DT = 0.02
+NAMES = tuple(f"iiwa_1_joint_{i}" for i in range(1, 8))
+
+
+@pytest.fixture()
+def sim() -> AirHockeySim:
+    s = AirHockeySim()
+    s.reset("prepare", 0)
+    return s
+
+
+def _steps(sim: AirHockeySim, n: int) -> None:
+    sim.step_physics(n)
+
+
+def _ramp(sim: AirHockeySim, v: np.ndarray) -> np.ndarray:
+    """Bring joint motion up to velocity ``v`` over one period (command due at DT)."""
+    q0 = sim.desired("iiwa_1")[0]
+    assert sim.set_command("iiwa_1", JointCommand(q=q0 + 0.5 * DT * v, dq=v, t_target=DT)).accepted
+    return q0
+
+
+def test_desired_state_after_a_segment_ended_is_the_run_out_not_a_stop(sim: AirHockeySim) -> None:
+    v = np.zeros(7)
+    v[0] = 0.5
+    _ramp(sim, v)
+    _steps(sim, 21)  # 1 ms past the end of the segment, no next command
+    q_des, dq_des = sim.desired("iiwa_1")
+    decel = float(sim.config.controller.run_out_decel[0])
+    # running out at decel: 1 ms later the speed is v - decel * 1 ms
+    assert dq_des[0] == pytest.approx(0.5 - decel * 0.001, abs=1e-6)
+
+
+def test_late_command_keeps_the_planned_speed(sim: AirHockeySim) -> None:
+    """Constant 0.5 rad/s planned; the second command comes 8 ms after its stamp."""
+    v = np.zeros(7)
+    v[0] = 0.5
+    q0 = _ramp(sim, v)
+    _steps(sim, 28)
+    cmd = JointCommand(q=q0 + 0.5 * DT * v + DT * v, dq=v, t_target=2 * DT, t_start=DT)
+    assert sim.set_command("iiwa_1", cmd).accepted
+    worst = 0.0
+    for _ in range(12):
+        _steps(sim, 1)
+        worst = max(worst, abs(float(sim.desired("iiwa_1")[1][0]) - 0.5))
+    # started where it was meant to start: only the 8 ms of run-out (8 rad/s^2) is made up
+    assert worst < 0.07
+    # the same command without its start time is squeezed into 12 ms and overshoots more
+    s2 = AirHockeySim()
+    s2.reset("prepare", 0)
+    q0 = _ramp(s2, v)
+    _steps(s2, 28)
+    assert s2.set_command("iiwa_1", JointCommand(q=cmd.q, dq=v, t_target=2 * DT)).accepted
+    worst_squeezed = 0.0
+    for _ in range(12):
+        _steps(s2, 1)
+        worst_squeezed = max(worst_squeezed, abs(float(s2.desired("iiwa_1")[1][0]) - 0.5))
+    assert worst_squeezed > worst
+
+
+def test_continuation_is_followed_when_no_command_comes(sim: AirHockeySim) -> None:
+    v = np.zeros(7)
+    v[3] = 0.4
+    q0 = sim.desired("iiwa_1")[0]
+    q1 = q0 + 0.5 * DT * v
+    cmd = JointCommand(q=q1, dq=v, t_target=DT, next_q=q1 + DT * v, next_dq=v,
+                       next_t_target=2 * DT)
+    assert sim.set_command("iiwa_1", cmd).accepted
+    _steps(sim, 30)  # 10 ms into the continuation
+    q_des, dq_des = sim.desired("iiwa_1")
+    assert dq_des[3] == pytest.approx(0.4, abs=1e-9)
+    assert q_des[3] == pytest.approx(q1[3] + 0.010 * 0.4, abs=1e-9)
+    _steps(sim, 20)  # past the continuation: it runs out
+    assert abs(float(sim.desired("iiwa_1")[1][3])) < 0.4
+
+
+def test_continuation_beyond_the_limits_is_rejected(sim: AirHockeySim) -> None:
+    q0 = sim.desired("iiwa_1")[0]
+    bad = q0.copy()
+    bad[1] = 10.0
+    res = sim.set_command("iiwa_1", JointCommand(q=q0, dq=np.zeros(7), t_target=DT, next_q=bad,
+                                                 next_dq=np.zeros(7), next_t_target=2 * DT))
+    assert (res.accepted, res.reason) == (False, "beyond_limits")
+    res = sim.set_command("iiwa_1", JointCommand(q=q0, dq=np.zeros(7), t_target=DT, next_q=q0,
+                                                 next_dq=np.zeros(7), next_t_target=DT))
+    assert (res.accepted, res.reason) == (False, "out_of_order")
+
+
+def test_two_point_command_round_trip() -> None:
+    rng = np.random.default_rng(4)
+    d = cv.JointCommandData(t=12.5, names=NAMES, q=rng.normal(size=7), dq=rng.normal(size=7),
+                            time_from_start=0.02, next_q=rng.normal(size=7),
+                            next_dq=rng.normal(size=7), next_time_from_start=0.04)
+    msg = cv.joint_command_to_msg(d)
+    assert len(msg.points) == 2
+    got, reason = cv.joint_command_from_msg(msg, NAMES)
+    assert reason == ""
+    np.testing.assert_array_equal(got.next_q, d.next_q)
+    np.testing.assert_array_equal(got.next_dq, d.next_dq)
+    assert got.next_time_from_start == pytest.approx(0.04, abs=1e-9)
+    # the second point must come after the first
+    msg.points[1].time_from_start = msg.points[0].time_from_start
+    assert cv.joint_command_from_msg(msg, NAMES) == (None, "bad_time")
+    msg.points[1].positions = [float("nan")] * 7
+    assert cv.joint_command_from_msg(msg, NAMES)[1] == "nan"
+
+
+def test_violation_is_described_with_the_offending_values() -> None:
+    sim = AirHockeySim()
+    robot = sim.robot
+    dq = np.zeros(7)
+    dq[3] = 1.5 * robot.dq_max[3]
+    state = RobotCheckState(q=np.zeros(7), dq=dq, ee_pos_base=np.array([0.9, 0.0, 0.10]),
+                            wrist_pos_base=np.array([0.0, 0.0, 0.2]),
+                            elbow_pos_base=np.array([0.0, 0.0, 0.5]))
+    text = describe_violation(state, robot, "joint_velocity")
+    assert text.startswith("joint 4 ")
+    assert f"{dq[3]:+.3f}" in text and f"{robot.limit_fraction * robot.dq_max[3]:.3f}" in text
+    assert "0.100" in describe_violation(state, robot, "ee_position")
+    assert "wrist z 0.200" in describe_violation(state, robot, "wrist_elbow")
