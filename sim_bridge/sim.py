@@ -324,25 +324,27 @@ class AirHockeySim:
         if i is None:
             return CommandResult(False, "unknown_robot")
         try:
-            if cmd.q is None or cmd.dq is None:
-                return CommandResult(False, "invalid")
-            q = np.asarray(cmd.q, dtype=float)
-            dq = np.asarray(cmd.dq, dtype=float)
-            t_target = float(cmd.t_target)
+            raw = (cmd.q, cmd.dq, cmd.t_target)
         except Exception:  # whatever a caller sends, validation answers instead of raising
             return CommandResult(False, "invalid")
-        if q.shape != (N_ARM,) or dq.shape != (N_ARM,):
-            return CommandResult(False, "wrong_length")
+        if raw[0] is None or raw[1] is None:
+            return CommandResult(False, "invalid")
+        first = self._point(*raw)
+        if isinstance(first, str):
+            return CommandResult(False, first)
+        q, dq, t_target = first
         if cmd.next_q is not None or cmd.next_dq is not None:
-            res = self._validate_next(cmd, t_target)
-            if not res.accepted:
-                return res
-        both = np.concatenate((q, dq))
-        # one comparison passes every valid command (NaN fails it); the reasons only on failure
-        if not ((np.abs(both) <= self._qdq_lim).all() and math.isfinite(t_target)):
-            if not (np.isfinite(both).all() and math.isfinite(t_target)):
-                return CommandResult(False, "nan")
-            return CommandResult(False, "beyond_limits")
+            after = self._point(cmd.next_q, cmd.next_dq, cmd.next_t_target)
+            if isinstance(after, str):
+                return CommandResult(False, after)
+            reason = self._values_reason(*after)
+            if reason:
+                return CommandResult(False, reason)
+            if not after[2] > t_target:
+                return CommandResult(False, "out_of_order")
+        reason = self._values_reason(q, dq, t_target)
+        if reason:
+            return CommandResult(False, reason)
         if t_target <= self.t:
             return CommandResult(False, "stale")
         if t_target < self._last_t_target[i]:
@@ -351,24 +353,29 @@ class AirHockeySim:
             return CommandResult(False, "not_external")
         return CommandResult(True, "")
 
-    def _validate_next(self, cmd: JointCommand, t_target: float) -> CommandResult:
-        """The continuation point: both arrays, within the limits, after the first point."""
+    @staticmethod
+    def _point(q_raw: Any, dq_raw: Any,
+               t_raw: Any) -> tuple[np.ndarray, np.ndarray, float] | str:
+        """A command point as (q, dq, t), or why it cannot be one ("invalid", "wrong_length")."""
         try:
-            q = np.asarray(cmd.next_q, dtype=float)
-            dq = np.asarray(cmd.next_dq, dtype=float)
-            t_next = float(cmd.next_t_target)
-        except Exception:  # noqa: BLE001 -- answers instead of raising
-            return CommandResult(False, "invalid")
+            q = np.asarray(q_raw, dtype=float)
+            dq = np.asarray(dq_raw, dtype=float)
+            t = float(t_raw)
+        except Exception:  # whatever a caller sends, validation answers instead of raising
+            return "invalid"
         if q.shape != (N_ARM,) or dq.shape != (N_ARM,):
-            return CommandResult(False, "wrong_length")
+            return "wrong_length"
+        return q, dq, t
+
+    def _values_reason(self, q: np.ndarray, dq: np.ndarray, t: float) -> str:
+        """"" for a finite point within the limits, else "nan" or "beyond_limits"."""
         both = np.concatenate((q, dq))
-        if not (np.isfinite(both).all() and math.isfinite(t_next)):
-            return CommandResult(False, "nan")
-        if not (np.abs(both) <= self._qdq_lim).all():
-            return CommandResult(False, "beyond_limits")
-        if not t_next > t_target:
-            return CommandResult(False, "out_of_order")
-        return CommandResult(True, "")
+        # one comparison passes every valid point (NaN fails it); the reasons only on failure
+        if (np.abs(both) <= self._qdq_lim).all() and math.isfinite(t):
+            return ""
+        if not (np.isfinite(both).all() and math.isfinite(t)):
+            return "nan"
+        return "beyond_limits"
 
     def set_command(self, robot: str, cmd: JointCommand) -> CommandResult:
         """Take ``cmd`` as ``robot``'s new target, or reject it and keep the last valid one."""

@@ -16,11 +16,11 @@ the real set then).
 Processes: each node is its own process (``python -m MODULE ARGS --ros-args -r
 __ns:=NS -p use_sim_time:=... -p KEY:=VALUE``) in its own process group, with a
 parent-death signal so that no node outlives a killed launcher; ``--compose`` runs
-our nodes in one process on one EventsExecutor (the sim bridge keeps its own). Readiness, seen by the launcher's own
-hidden node: a node is *up* once (1) it is in the ROS graph as a new instance (its
-/rosout and /parameter_events publishers carry endpoint GIDs that were not there
-when the process started, so the lingering graph entry of a killed instance does not
-count) and (2) its first ``/diagnostics`` status after the start has arrived (status
+our nodes in one process on one EventsExecutor (the sim bridge keeps its own).
+Readiness, seen by the launcher's own hidden node: a node is *up* once (1) it is in
+the ROS graph as a new instance (its /rosout and /parameter_events publishers carry
+endpoint GIDs that were not there when the process started, so the lingering graph
+entry of a killed instance does not count) and (2) its first ``/diagnostics`` status after the start has arrived (status
 names follow ``NODE: what``; the Diagnostics timer runs in the executor, so this
 proves the constructor finished and the node spins). A node that publishes no such
 status counts as up ``diagnostics_grace_s`` after (1), and the line says so. A node whose
