@@ -137,3 +137,20 @@ def test_violation_is_described_with_the_offending_values() -> None:
     assert f"{dq[3]:+.3f}" in text and f"{robot.limit_fraction * robot.dq_max[3]:.3f}" in text
     assert "0.100" in describe_violation(state, robot, "ee_position")
     assert "wrist z 0.200" in describe_violation(state, robot, "wrist_elbow")
+
+
+def test_continuation_carries_the_command_on_at_its_acceleration() -> None:
+    from airli_ros.core.joint_qp import continuation
+
+    q_lim, dq_lim = np.full(7, 2.0), np.full(7, 1.5)
+    q, dq, dq_prev = np.zeros(7), np.full(7, 1.0), np.full(7, 0.8)  # 10 rad/s^2
+    q_next, dq_next = continuation(q, dq, dq_prev, DT, q_lim, dq_lim)
+    np.testing.assert_allclose(dq_next, 1.2, atol=1e-12)
+    np.testing.assert_allclose(q_next, DT * 1.1, atol=1e-12)  # mean of 1.0 and 1.2
+    # the velocity is clipped to the limit, the position follows the clipped one
+    q_next, dq_next = continuation(q, np.full(7, 1.4), np.full(7, 1.0), DT, q_lim, dq_lim)
+    np.testing.assert_allclose(dq_next, 1.5, atol=1e-12)
+    np.testing.assert_allclose(q_next, DT * 1.45, atol=1e-12)
+    # no previous command: constant velocity; a point beyond the position limit: none
+    np.testing.assert_allclose(continuation(q, dq, None, DT, q_lim, dq_lim)[1], 1.0)
+    assert continuation(np.full(7, 1.99), dq, None, DT, q_lim, dq_lim) is None

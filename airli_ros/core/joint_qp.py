@@ -53,6 +53,7 @@ __all__ = [
     "build_qp",
     "solve_qp",
     "brake_velocity",
+    "continuation",
 ]
 
 N_JOINTS = 7
@@ -534,6 +535,25 @@ def build_qp(
         row_names=names,
         cartesian=tuple(cart_rows),
     )
+
+
+def continuation(
+    q: np.ndarray, dq: np.ndarray, dq_prev: np.ndarray | None, dt: float,
+    q_lim: np.ndarray, dq_lim: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """A command's continuation: (q, dq) one period after it, at its own acceleration.
+
+    The acceleration is the change from the previous command's velocity ``dq_prev``
+    (none: zero); the velocity is clipped to ``dq_lim`` and the position follows the
+    mean velocity. The robot's controller follows this point while the next command
+    is late. None when it would leave ``q_lim``.
+    """
+    acc = (dq - dq_prev) / dt if dq_prev is not None else np.zeros_like(dq)
+    dq_next = np.clip(dq + dt * acc, -dq_lim, dq_lim)
+    q_next = q + 0.5 * dt * (dq + dq_next)
+    if not bool(np.all(np.abs(q_next) <= q_lim)):
+        return None
+    return q_next, dq_next
 
 
 def brake_velocity(

@@ -72,7 +72,13 @@ from trajectory_msgs.msg import JointTrajectory
 
 from airli_ros.core.agent import build_joint_qp
 from airli_ros.core.geometry import RobotParams, TableGeometry, load_robot, load_table
-from airli_ros.core.joint_qp import JointCommandOut, JointQpConfig, JointQpController, JointQpStatus
+from airli_ros.core.joint_qp import (
+    JointCommandOut,
+    JointQpConfig,
+    JointQpController,
+    JointQpStatus,
+    continuation,
+)
 from airli_ros.core.kinematics import IiwaKinematics
 from airli_ros.core.params import load_section, param
 from airli_ros.core.topics import TopicsConfig, load_topics
@@ -781,20 +787,16 @@ class JointQpNode(Node):
                            else f"command outside the limits, not sent: q {q_cmd}, dq {dq_cmd}")
             return False
         dt = self.qp_config.dt
-        q_next = dq_next = None
+        after = None
         if self.params.continuation:
-            # the command continued one more period at its own acceleration (velocity
-            # inside the limits): what the robot's controller follows when the next
-            # command comes late, in place of a stop or a run-out
-            prev = self._last_cmd
-            acc = (dq_cmd - prev[1]) / dt if prev is not None else np.zeros_like(dq_cmd)
-            dq_next = np.clip(dq_cmd + dt * acc, -self.dq_limit, self.dq_limit)
-            q_next = q_cmd + 0.5 * dt * (dq_cmd + dq_next)
-            if not bool(np.all(np.abs(q_next) <= self.q_limit)):
-                q_next = dq_next = None
+            # what the robot's controller follows when the next command comes late, in
+            # place of a stop or a run-out
+            prev = self._last_cmd[1] if self._last_cmd is not None else None
+            after = continuation(q_cmd, dq_cmd, prev, dt, self.q_limit, self.dq_limit)
         self._cmd_pub.publish(joint_command_to_msg(JointCommandData(
             t=t, names=self._names, q=q_cmd, dq=dq_cmd, time_from_start=dt,
-            next_q=q_next, next_dq=dq_next, next_time_from_start=2.0 * dt)))
+            next_q=after[0] if after else None, next_dq=after[1] if after else None,
+            next_time_from_start=2.0 * dt)))
         self._last_pub_t = t
         self._last_cmd = (q_cmd.copy(), dq_cmd.copy())
         self._diag.increment("commands")
