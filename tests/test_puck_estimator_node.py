@@ -396,3 +396,30 @@ def test_main_help_and_bad_parameters(capsys: pytest.CaptureFixture[str]) -> Non
     assert info.value.code == 0
     assert "PuckState" in capsys.readouterr().out
     assert main(["--params", "/nonexistent/puck_estimator_node.yaml"]) == 2
+
+
+def test_prediction_is_not_rolled_out_while_nobody_subscribes(ctx: Context) -> None:
+    stamps, truth = track(5, (-0.3, 0.1, 0.5, -0.2), 0.5)
+    rng = np.random.default_rng(6)
+    with running(ctx) as st:
+        st.run(stamps[:30], truth[:30], rng)
+        t = float(stamps[29]) + LATENCY
+        for k in range(1, 6):  # 50 Hz timer on sim time: read ticks
+            st.probe.clock(t + 0.02 * k)
+            time.sleep(0.01)
+        st.probe.wait(lambda: st.node.counters().get("predictions_published", 0) >= 2)
+        sub = next(s for s in st.probe.node.subscriptions
+                   if s.topic_name == st.probe.topics.puck_prediction)
+        st.probe.node.destroy_subscription(sub)
+        deadline = time.monotonic() + WAIT_S
+        while st.node._pred_pub.get_subscription_count() > 0:
+            assert time.monotonic() < deadline, "the prediction subscriber did not go away"
+            time.sleep(0.01)
+        published = st.node.counters().get("predictions_published", 0)
+        for k in range(6, 16):
+            st.probe.clock(t + 0.02 * k)
+            time.sleep(0.01)
+        st.probe.wait(lambda: st.node.counters().get("predictions_unread", 0) >= 3)
+        time.sleep(0.05)  # a rollout already queued would land now
+        late = st.node.counters().get("predictions_published", 0)
+    assert late - published <= 1  # at most the one queued before the subscriber left

@@ -20,7 +20,9 @@ for the filter's loss timeout); ``airli_msgs/PuckPrediction`` at
 rim contacts from the latest posterior (stamped with its time) until our goal line or
 the horizon, with the probability of crossing our goal mouth; an empty prediction
 (no points) while the belief is unusable. Rollouts run on a worker thread so that a
-mocap sample never waits behind one.
+mocap sample never waits behind one, and only while the prediction topic has a
+subscriber (``predictions_unread`` counts the ticks skipped; no node of the graph
+reads it, viewers and recorders do).
 
 Time: stamps are the measurement's; the node clock (``use_sim_time`` honoured) only
 rejects samples stamped in the future and drives the prediction timer and the loss
@@ -451,11 +453,15 @@ class PuckEstimatorNode(Node):
                 self._log.warn("lost", f"puck lost: no valid mocap sample since "
                                        f"{ekf.t_state:.3f} s (now {now:.3f} s)")
                 self._loss_announced = True
+            if not self._prediction_read():
+                return
             self._pred_pub.publish(puck_prediction_to_msg(PuckPredictionData(
                 t=now, frame_id=self.topics.base_frame, t_offsets=np.zeros(0),
                 pos=np.zeros((0, 2)), vel=np.zeros((0, 2)), cov=np.zeros((0, 4, 4)),
                 p_goal_ours=0.0)))
             self._diag.increment("predictions_published")
+            return
+        if not self._prediction_read():
             return
         b = ekf.belief_at(ekf.t_state)
         with self._job_cond:
@@ -463,6 +469,14 @@ class PuckEstimatorNode(Node):
                 self._diag.increment("prediction_overruns")
             self._job = _PredictionJob(t=b.t, mean=b.mean.copy(), cov=b.cov.copy())
             self._job_cond.notify()
+
+    def _prediction_read(self) -> bool:
+        """Whether anyone subscribes to the prediction (a rollout nobody reads is skipped:
+        no node of the graph reads it, a viewer or a recorder does)."""
+        if self._pred_pub.get_subscription_count() > 0:
+            return True
+        self._diag.increment("predictions_unread")
+        return False
 
     def _make_prediction_model(self) -> PiecewiseLinearPuckModel:
         """The filter's model with the prediction's (longer) free sub-step, if it allows."""
