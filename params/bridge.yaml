@@ -9,6 +9,7 @@
 
 sim:
   agent_dt: 0.02              # [s] one control period: step() length, referee and built-in opponent rate (= referee.agent_dt)
+  max_reach_ratio: 1.5        # [-] a point whose cubic would need a mean joint speed above this x the velocity limit is rejected ("unreachable": planned for another arm state, e.g. from joint states before a reset); the arm keeps its last valid target
   block_commands_while_homing: false  # true: a robot sent home (goal, fault) ignores commands until it is there (its controller then plans from commands that were never executed, and the first one after the move jerks the arm); false: a commanded robot's next command ends the move home
 
 physics:

@@ -263,15 +263,10 @@ class JointTrackingController:
         self._then[robot] = then
         states = self._states                  # rows: q0, v0, q1, v1
         t_now = float(t_now)
-        self._run_out_until(t_now)
-        t0 = t_now
-        if (t_start is not None and t_start < t_now - _TIME_EPS
-                and t_start >= self._t0[robot] - _TIME_EPS):
-            t0 = float(t_start)
+        t0, T = self._segment_times(robot, t_target, t_now, t_start)
         self._desired_into(robot, t0, states[:2])
         states[2] = q
         states[3] = dq
-        T = max(float(t_target) - t0, t_now + self.config.min_horizon - t0)
         if T != self._hermite_T:  # commands nearly always span the same 20 ms
             self._hermite = _DERIVATIVES @ _hermite_to_cubic(T)
             self._hermite_T = T
@@ -279,6 +274,25 @@ class JointTrackingController:
         self._t_end[robot] = t0 + T
         self._load_rows(robot, np.dot(self._hermite, states, out=self._segment))
         self._update_next_switch()
+
+    def _segment_times(self, robot: int, t_target: float, t_now: float,
+                       t_start: float | None) -> tuple[float, float]:
+        """(start, duration) [s] of the cubic that :meth:`set_target` would start now."""
+        self._run_out_until(t_now)
+        t0 = t_now
+        if (t_start is not None and t_start < t_now - _TIME_EPS
+                and t_start >= self._t0[robot] - _TIME_EPS):
+            t0 = float(t_start)
+        return t0, max(float(t_target) - t0, t_now + self.config.min_horizon - t0)
+
+    def reach_ratio(self, robot: int, q: np.ndarray, t_target: float, t_now: float,
+                    t_start: float | None = None) -> float:
+        """The mean joint speed the cubic to ``q`` needs, over the velocity limit (max over
+        joints): above 1 the point cannot be reached in time from where the arm is."""
+        t0, T = self._segment_times(robot, t_target, float(t_now), t_start)
+        out = np.empty((2, N_ARM))
+        self._desired_into(robot, t0, out)
+        return float(np.max(np.abs(np.asarray(q, dtype=float) - out[0]) / (T * self._dq_max)))
 
     def home_duration(self, robot: int, q_home: np.ndarray, t_now: float) -> float:
         """[s] duration of a smooth move to ``q_home`` within the home speed fraction."""

@@ -62,6 +62,9 @@ class SimSettings:
     agent_dt: float = param(0.02, unit="s", lo=1e-3, hi=1.0,
                             doc="control period; referee and built-in opponent run at it")
     block_commands_while_homing: bool = param(True, doc="reject commands during a move home")
+    max_reach_ratio: float = param(
+        1.5, lo=0.1, hi=1000.0,
+        doc="reject a point whose cubic needs a mean joint speed above this x the limit")
 
 
 @dataclass(frozen=True)
@@ -156,9 +159,10 @@ class SimObservation:
 # Why set_command can refuse a command: unknown robot name; fields missing or not numbers;
 # not (7,) arrays; a NaN/inf; |q| or |dq| beyond the limits; t_target not after the sim
 # time; t_target before the last accepted one; iiwa_2 while the sim drives it; a robot
-# still on its way home after a goal or fault.
+# still on its way home after a goal or fault; a point too far from where the arm is to
+# reach in time (planned for another arm state, e.g. from before a reset).
 REJECT_REASONS = ("unknown_robot", "invalid", "wrong_length", "nan", "beyond_limits", "stale",
-                  "out_of_order", "not_external", "homing")
+                  "out_of_order", "not_external", "homing", "unreachable")
 
 
 class AirHockeySim:
@@ -384,6 +388,9 @@ class AirHockeySim:
             i = self._robot_no[robot]
             if self.config.sim.block_commands_while_homing and self.t < self._homing_until[i]:
                 res = CommandResult(False, "homing")
+            elif (self._ctl.reach_ratio(i, cmd.q, float(cmd.t_target), self.t, cmd.t_start)
+                  > self.config.sim.max_reach_ratio):
+                res = CommandResult(False, "unreachable")
             else:
                 then = None
                 if cmd.next_q is not None and cmd.next_dq is not None:

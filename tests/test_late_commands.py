@@ -154,3 +154,20 @@ def test_continuation_carries_the_command_on_at_its_acceleration() -> None:
     # no previous command: constant velocity; a point beyond the position limit: none
     np.testing.assert_allclose(continuation(q, dq, None, DT, q_lim, dq_lim)[1], 1.0)
     assert continuation(np.full(7, 1.99), dq, None, DT, q_lim, dq_lim) is None
+
+
+def test_point_out_of_reach_is_rejected_and_the_arm_holds(sim: AirHockeySim) -> None:
+    """A point planned for another arm state (e.g. from joint states before a reset)."""
+    q0 = sim.desired("iiwa_1")[0]
+    far = q0.copy()
+    far[0] += 0.2  # 0.2 rad in 20 ms: 10 rad/s, about 7x joint 1's limit
+    res = sim.set_command("iiwa_1", JointCommand(q=far, dq=np.zeros(7), t_target=DT))
+    assert (res.accepted, res.reason) == (False, "unreachable")
+    _steps(sim, 10)
+    np.testing.assert_allclose(sim.desired("iiwa_1")[0], q0, atol=1e-12)
+    # within reach (0.02 rad in 20 ms: 1 rad/s) it is taken
+    near = q0.copy()
+    near[0] += 0.02
+    assert sim.set_command("iiwa_1", JointCommand(q=near, dq=np.zeros(7), t_target=0.03)).accepted
+    ratio = sim._ctl.reach_ratio(0, near, 0.03, sim.t)
+    assert ratio == pytest.approx(0.02 / (0.02 * sim.robot.dq_max[0]), rel=1e-9)

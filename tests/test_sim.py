@@ -122,7 +122,11 @@ def test_opponent_driven_by_the_sim_takes_no_commands(sim: AirHockeySim) -> None
     assert sim.set_command("iiwa_2", _hold(sim)).accepted
 
 
-def test_garbage_commands_never_raise_or_exceed_torque_limits(sim: AirHockeySim) -> None:
+def test_garbage_commands_never_raise_or_exceed_torque_limits() -> None:
+    # the reach check would refuse the bang-bang points; this test is about the torques
+    cfg = load_sim_config()
+    sim = AirHockeySim(dataclasses.replace(
+        cfg, sim=dataclasses.replace(cfg.sim, max_reach_ratio=1000.0)))
     sim.reset("match", 2)
     rng = np.random.default_rng(2)
     lim_q, lim_dq = sim.robot.q_max, sim.robot.dq_max

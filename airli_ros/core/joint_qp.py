@@ -637,7 +637,9 @@ class JointQpController:
         from it keeps consecutive commands consistent. A tick off its slot by
         ``t - t_cmd`` starts from the command moved on at its velocity by that much: a
         tick that comes early would otherwise ask for more than one step of motion in
-        one step. Otherwise the measured position with the commanded velocity.
+        one step. Otherwise the measurement: an arm this far from its last command did
+        not follow it (a sim reset or move home, commands the robot rejected), and
+        sending it on at the commanded speed from where it is would jerk it.
         """
         cfg = self.config
         if (
@@ -645,9 +647,8 @@ class JointQpController:
             and self._dq_cmd is not None
             and self._t_cmd is not None
             and abs(self._t_cmd - t) <= 0.5 * cfg.dt
+            and float(np.max(np.abs(q - self._q_cmd))) <= cfg.start_from_command_tol
         ):
-            if float(np.max(np.abs(q - self._q_cmd))) > cfg.start_from_command_tol:
-                return q, self._dq_cmd.copy()
             q0 = self._q_cmd.copy()
             off = t - self._t_cmd
             if abs(off) > _ON_SLOT_S:
