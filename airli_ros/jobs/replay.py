@@ -299,7 +299,8 @@ class _PredictionProbe:
 
     Every call of the estimator's ROS-time timer (the prediction tick) ends, on the
     executor or on the worker, in exactly one of: a prediction published, an overrun
-    (job replaced), an internal error of the prediction; the node counts each. The
+    (job replaced), a tick skipped with nobody subscribed, an internal error of the
+    prediction; the node counts each. The
     probe counts the ticks and compares.
     """
 
@@ -323,7 +324,7 @@ class _PredictionProbe:
             return False
         c = self._node.counters()
         done = (c.get("predictions_published", 0) + c.get("prediction_overruns", 0)
-                + c.get("internal_errors/prediction", 0))
+                + c.get("predictions_unread", 0) + c.get("internal_errors/prediction", 0))
         if done < self._ticks:
             return True
         self._settled = self._ticks
