@@ -18,10 +18,11 @@ For each model (params/puck_dynamics.yaml, params/puck_physics.yaml) the EKF
 * recovery after a 200 ms occlusion and after a teleport (the track continues with
   another episode's): time from the first sample after the event to a valid estimate
   within 3 mm and 0.2 m/s of the truth, worst case;
-* latency through ROS with the real node in process: a PoseStamped published at 120 Hz
-  (wall time, joint states at 1 kHz and the 50 Hz prediction running) until the node
-  has published the PuckState for it; also to a subscriber (two hops) and the node's
-  own processing time.
+* latency through ROS with the real node in its own process (as ``airli up`` runs it):
+  a PoseStamped published at 120 Hz (wall time, joint states at 1 kHz, the 50 Hz
+  prediction rolled out for a subscriber) until this process has received the
+  PuckState for it (two hops: an upper bound of mocap -> PuckState publish), and the
+  node's own processing time from its diagnostics.
 
 Timing figures come from a shared 2-core machine; other processes disturb them.
 
@@ -262,19 +263,58 @@ def recovery_metrics(model: Any, config: EstimatorConfig, table: TableGeometry,
 
 
 # ------------------------------------------------------------------------ latency
+# The transport floor: a node that republishes each pose as a PuckState at once (same
+# topics, QoS and executor as the estimator), in its own process.
+ECHO_NODE = """
+import sys
+import rclpy
+from airli_msgs.msg import PuckState
+from geometry_msgs.msg import PoseStamped
+from rclpy.experimental import EventsExecutor
+from sensor_msgs.msg import JointState
+from airli_ros.core.topics import load_topics
+from airli_ros.nodes.common import QOS_SENSOR_SUB, QOS_STATE, spin_executor
+rclpy.init()
+t = load_topics(sys.argv[1], "iiwa_1")
+node = rclpy.create_node(sys.argv[2])
+pub = node.create_publisher(PuckState, t.puck_state, QOS_STATE)
+def on_pose(msg):
+    out = PuckState()
+    out.header = msg.header
+    pub.publish(out)
+node.create_subscription(PoseStamped, t.puck_pose, on_pose, QOS_SENSOR_SUB)
+node.create_subscription(JointState, t.joint_states, lambda msg: None, QOS_SENSOR_SUB)
+ex = EventsExecutor()
+ex.add_node(node)
+spin_executor(ex)
+"""
+
+
 def latency_metrics(kind: str, episodes: list[Episode], seconds: float, *,
-                    predictions: bool = True, js_rate: float = LATENCY_JS_RATE) -> dict[str, float]:
-    """Mocap PoseStamped -> PuckState latency through ROS with the real node in process.
+                    js_rate: float = LATENCY_JS_RATE) -> dict[str, float]:
+    """Mocap PoseStamped -> PuckState latency through ROS, the node in its own process.
+
+    The node runs as ``airli-puck-estimator`` does under ``airli up`` (its own process,
+    wall time, its 50 Hz prediction rolled out for a subscriber). This process publishes
+    the mocap poses at 120 Hz and joint states at ``js_rate`` from one thread and
+    receives the PuckStates on another. Publish and receive times are CLOCK_MONOTONIC,
+    so the figure is mocap publish -> PuckState received: two hops, an upper bound of
+    mocap -> PuckState publish. The node's own processing time comes from its
+    diagnostics.
 
     Args:
-        kind: puck model of the node.
+        kind: puck model of the node, or "echo" for the transport floor (:data:`ECHO_NODE`).
         episodes: their mocap positions are replayed back to back at 120 Hz.
         seconds: [s] how long.
-        predictions: keep the node's 50 Hz prediction running.
         js_rate: [Hz] joint states published meanwhile (0: none).
     """
+    import subprocess
+    import tempfile
+
     import rclpy
-    from airli_msgs.msg import PuckState
+    import yaml
+    from airli_msgs.msg import PuckPrediction, PuckState
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -282,7 +322,13 @@ def latency_metrics(kind: str, episodes: list[Episode], seconds: float, *,
 
     from airli_ros.core.geometry import load_robot
     from airli_ros.core.topics import load_topics
-    from airli_ros.nodes.common import QOS_SENSOR, BackgroundSpinner, from_stamp
+    from airli_ros.nodes.common import (
+        DIAGNOSTICS_TOPIC,
+        QOS_DIAGNOSTICS,
+        QOS_SENSOR,
+        BackgroundSpinner,
+        from_stamp,
+    )
     from airli_ros.nodes.convert import (
         JointStateData,
         PoseData,
@@ -290,83 +336,106 @@ def latency_metrics(kind: str, episodes: list[Episode], seconds: float, *,
         pose_to_msg,
         yaw_to_quat,
     )
-    from airli_ros.nodes.puck_estimator import PuckEstimatorNode, load_puck_estimator_params
 
     table = load_table()
-    tag = f"lat{os.getpid()}_{kind}"
-    base = load_topics("topics_sim", "iiwa_1")
-    topics = dataclasses.replace(base, puck_source="pose", **{
-        k: f"/{tag}{getattr(base, k)}" for k in ("puck_pose", "puck_state", "puck_prediction",
-                                                 "joint_states")})
-    params = dataclasses.replace(load_puck_estimator_params(), puck_model=kind, log_period_s=60.0)
-    if not predictions:
-        params = dataclasses.replace(params, prediction_rate_hz=0.0)
-    ctx = Context()
-    rclpy.init(args=[], context=ctx)
-    node = PuckEstimatorNode(params, topics=topics, context=ctx, node_name=f"puck_estimator_{tag}")
-    probe = rclpy.create_node(f"probe_{tag}", context=ctx)
-    received: dict[float, float] = {}
+    topics = load_topics("topics_sim", "iiwa_1")
+    node_name = f"puck_estimator_lat_{kind}"
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = yaml.safe_load((PARAMS_DIR / "topics_sim.yaml").read_text())
+        for section in raw.values():
+            if isinstance(section, dict) and "puck_source" in section:
+                section["puck_source"] = "pose"
+        topics_file = Path(tmp) / "topics_pose.yaml"
+        topics_file.write_text(yaml.safe_dump(raw))
+        env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        if kind == "echo":
+            cmd = [sys.executable, "-c", ECHO_NODE, str(topics_file), node_name]
+        else:
+            cmd = [sys.executable, "-m", "airli_ros.nodes.puck_estimator", "--model", kind,
+                   "--topics", str(topics_file), "--ros-args", "-r", f"__node:={node_name}",
+                   "-p", "log_period_s:=60.0"]
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        ctx = Context()
+        rclpy.init(args=[], context=ctx)
+        probe = rclpy.create_node(f"probe_lat_{kind}", context=ctx)
+        received: dict[float, float] = {}
+        predictions = [0]
+        node_diag: dict[str, float] = {}
 
-    def on_state(msg: PuckState) -> None:
-        received[from_stamp(msg.header.stamp)] = time.perf_counter()
+        def on_state(msg: PuckState) -> None:
+            received[from_stamp(msg.header.stamp)] = time.perf_counter()
 
-    probe.create_subscription(PuckState, topics.puck_state, on_state,
-                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-    pose_pub = probe.create_publisher(PoseStamped, topics.puck_pose, QOS_SENSOR)
-    js_pub = probe.create_publisher(JointState, topics.joint_states, QOS_SENSOR)
-    sent: dict[float, float] = {}
-    stop = threading.Event()
-    q_home = load_robot().q_home_array
+        def on_prediction(msg: PuckPrediction) -> None:
+            predictions[0] += len(msg.t) > 0
 
-    def joint_states() -> None:
-        period = 1.0 / max(js_rate, 1e-9)
-        nxt = time.perf_counter()
-        while not stop.is_set():
-            js_pub.publish(joint_state_to_msg(JointStateData(
-                t=time.time(), names=topics.joint_names, q=q_home, dq=np.zeros(7),
-                tau=np.zeros(0))))
-            nxt += period
-            time.sleep(max(0.0, nxt - time.perf_counter()))
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            for st in msg.status:
+                if node_name in st.name:
+                    for kv in st.values:
+                        if kv.key.startswith("processing_ms"):
+                            node_diag[kv.key] = float(kv.value)
 
-    try:
-        with BackgroundSpinner([node], context=ctx), BackgroundSpinner([probe], context=ctx):
-            deadline = time.monotonic() + 10.0
-            while (pose_pub.get_subscription_count() == 0
-                   or node._state_pub.get_subscription_count() == 0):
-                if time.monotonic() > deadline:
-                    raise RuntimeError("probe and node did not match")
-                time.sleep(0.01)
-            js_thread = threading.Thread(target=joint_states, daemon=True)
-            if js_rate > 0.0:
-                js_thread.start()
-            track = np.concatenate([ep.mocap_z for ep in episodes])  # base frame
-            n = int(seconds * MOCAP_RATE)
-            nxt = time.perf_counter()
-            for i in range(n):
-                z = table.base_to_table(track[i % len(track)])
-                msg = pose_to_msg(PoseData(t=time.time() - MOCAP_LATENCY, frame_id="TableHome",
-                                           pos=np.array([*z, 0.0]), quat=yaw_to_quat(0.0)))
-                t_pub = time.perf_counter()
-                sent[from_stamp(msg.header.stamp)] = t_pub
-                pose_pub.publish(msg)
-                nxt += 1.0 / MOCAP_RATE
-                time.sleep(max(0.0, nxt - time.perf_counter()))
-            time.sleep(0.2)
-            stop.set()
-            if js_thread.is_alive():
-                js_thread.join(1.0)
-            timings = node.timings()
-    finally:
-        node.destroy_node()
-        probe.destroy_node()
-        ctx.try_shutdown()
-    publish = np.array([done - sent[t] for t, _, done in timings if t in sent])
-    proc = np.array([done - t_in for _, t_in, done in timings])
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        probe.create_subscription(PuckState, topics.puck_state, on_state, reliable)
+        probe.create_subscription(PuckPrediction, topics.puck_prediction, on_prediction, reliable)
+        probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics,
+                                  QOS_DIAGNOSTICS)
+        pose_pub = probe.create_publisher(PoseStamped, topics.puck_pose, QOS_SENSOR)
+        js_pub = probe.create_publisher(JointState, topics.joint_states, QOS_SENSOR)
+        sent: dict[float, float] = {}
+        q_home = load_robot().q_home_array
+        try:
+            with BackgroundSpinner([probe], context=ctx):
+                deadline = time.monotonic() + 30.0
+                while (pose_pub.get_subscription_count() == 0
+                       or probe.count_publishers(topics.puck_state) == 0):
+                    if time.monotonic() > deadline or proc.poll() is not None:
+                        raise RuntimeError("the puck estimator node did not come up: "
+                                           + (proc.stderr.read() if proc.poll() is not None
+                                              else "timeout"))
+                    time.sleep(0.05)
+                time.sleep(0.5)
+                track = np.concatenate([ep.mocap_z for ep in episodes])  # base frame
+                n = int(seconds * MOCAP_RATE)
+                t0 = time.perf_counter()
+                js_period = 1.0 / js_rate if js_rate > 0.0 else math.inf
+                next_js, i = t0, 0
+                while i < n:
+                    next_pose = t0 + i / MOCAP_RATE
+                    now = time.perf_counter()
+                    if now >= next_pose:
+                        z = table.base_to_table(track[i % len(track)])
+                        msg = pose_to_msg(PoseData(t=time.time() - MOCAP_LATENCY,
+                                                   frame_id="TableHome", pos=np.array([*z, 0.0]),
+                                                   quat=yaw_to_quat(0.0)))
+                        sent[from_stamp(msg.header.stamp)] = time.perf_counter()
+                        pose_pub.publish(msg)
+                        i += 1
+                    if now >= next_js:
+                        js_pub.publish(joint_state_to_msg(JointStateData(
+                            t=time.time(), names=topics.joint_names, q=q_home, dq=np.zeros(7),
+                            tau=np.zeros(0))))
+                        next_js += js_period
+                    time.sleep(max(0.0, min(next_pose, next_js) - time.perf_counter()))
+                time.sleep(1.5)  # the node's next diagnostics carry the whole run
+        finally:
+            probe.destroy_node()
+            ctx.try_shutdown()
+            proc.terminate()
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
     sub = np.array([received[t] - t_pub for t, t_pub in sent.items() if t in received])
-    return {"p50": float(np.percentile(publish, 50)), "p99": float(np.percentile(publish, 99)),
-            "sub_p50": float(np.percentile(sub, 50)), "sub_p99": float(np.percentile(sub, 99)),
-            "proc_p50": float(np.percentile(proc, 50)), "proc_p99": float(np.percentile(proc, 99)),
-            "n": float(publish.size), "lost": float(len(sent) - publish.size)}
+    if sub.size == 0:
+        raise RuntimeError("no PuckState received from the node")
+    return {"sub_p50": float(np.percentile(sub, 50)), "sub_p99": float(np.percentile(sub, 99)),
+            "sub_max": float(sub.max()),
+            "proc_p50": node_diag.get("processing_ms_p50", math.nan) * 1e-3,
+            "proc_p99": node_diag.get("processing_ms_p99", math.nan) * 1e-3,
+            "predictions": float(predictions[0]), "n": float(sub.size),
+            "lost": float(len(sent) - sub.size)}
 
 
 # -------------------------------------------------------------------------- table
@@ -424,10 +493,12 @@ def main(argv: list[str] | None = None) -> int:
         r.update(recovery_metrics(model, config, table, episodes, np.random.default_rng(args.seed),
                                   trials=6 if args.quick else 30))
         res[name] = r
+    echo: dict[str, float] = {}
     if not args.no_latency:
         for name in models:
             res[name].update({f"lat_{k}": v for k, v in
                               latency_metrics(name, episodes, 3.0 if args.quick else 10.0).items()})
+        echo = latency_metrics("echo", episodes, 3.0 if args.quick else 10.0)
     t_total = time.perf_counter() - t0
     kinds = {k: sum(e.kind == k for e in raw) for k in ("slide", "rim", "strike")}
     L, P = res["learned"], res["physics"]
@@ -470,17 +541,22 @@ def main(argv: list[str] | None = None) -> int:
     t.row("recovery after a teleport, median", L["teleport_median"], P["teleport_median"],
           "(report)", None, "ms", 1e3, fmt="{:.1f}")
     if not args.no_latency:
-        t.row(f"latency mocap -> PuckState publish p50 (n={int(L['lat_n'])})", L["lat_p50"],
-              P["lat_p50"], "(report)", None, "ms", 1e3)
-        t.row("latency mocap -> PuckState publish p99", L["lat_p99"], P["lat_p99"], "<= 1.0",
-              L["lat_p99"] <= LATENCY_P99, "ms", 1e3)
-        t.row("latency to a subscriber (2 hops) p50 / p99", L["lat_sub_p50"], P["lat_sub_p50"],
-              "(report)", None, "ms", 1e3)
-        t.row("  p99", L["lat_sub_p99"], P["lat_sub_p99"], "(report)", None, "ms", 1e3)
-        t.row("node processing only p50", L["lat_proc_p50"], P["lat_proc_p50"], "(report)", None,
-              "ms", 1e3)
+        t.row(f"latency mocap -> PuckState received p50 (n={int(L['lat_n'])})",
+              L["lat_sub_p50"], P["lat_sub_p50"], "(report)", None, "ms", 1e3)
+        t.row("latency mocap -> PuckState received p99", L["lat_sub_p99"], P["lat_sub_p99"],
+              "<= 1.0", L["lat_sub_p99"] <= LATENCY_P99, "ms", 1e3)
+        t.row("  max", L["lat_sub_max"], P["lat_sub_max"], "(report)", None, "ms", 1e3)
+        t.row("node processing only p50 (its diagnostics)", L["lat_proc_p50"],
+              P["lat_proc_p50"], "(report)", None, "ms", 1e3)
         t.row("node processing only p99", L["lat_proc_p99"], P["lat_proc_p99"], "(report)", None,
               "ms", 1e3)
+        print(f"transport floor (a node republishing each pose at once, same topics and "
+              f"load): p50 {1e3 * echo['sub_p50']:.3f} ms, p99 {1e3 * echo['sub_p99']:.3f} ms, "
+              f"max {1e3 * echo['sub_max']:.3f} ms")
+        print(f"latency run: node in its own process, {LATENCY_JS_RATE:g} Hz joint states, "
+              f"predictions received {int(L['lat_predictions'])} (learned) / "
+              f"{int(P['lat_predictions'])} (physics), samples lost {int(L['lat_lost'])} / "
+              f"{int(P['lat_lost'])}")
     print(f"collect {t_collect:.0f} s, total {t_total:.0f} s (shared 2-core machine: timings "
           "are disturbed by other processes)")
     print("learned not at least as good as physics on: " + (", ".join(t.worse) or "none"))

@@ -16,3 +16,7 @@ time_reset_samples: 5        # [-] this many out-of-order stamps in a row: time 
 cov_floor: 1.0e-14           # [SI^2] smallest covariance eigenvalue kept
 init_vel_var_min: 1.0e-6     # [m^2/s^2] lower bound of the initial velocity variance
 unknown_cov_diag: [1.0, 0.3, 9.0, 9.0]  # [m^2, m^2, m^2/s^2, m^2/s^2] covariance reported while invalid
+accel_noise_density: 3.0e-9     # [m^2/s^3] white-acceleration noise added to the model's free-flight noise (tuned on seed 500)
+contact_window: 0.03         # [s] after a predicted contact, an improbable sample inflates the velocity covariance
+contact_velocity_sigma_max: 0.5  # [m/s] largest extra velocity std such a sample may ask for (beyond: gated)
+contact_gate_probability: 0.99  # [-] after a contact, samples beyond this chi-square (2 dof) quantile inflate to it

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -316,3 +317,86 @@ def test_config_values_and_validation() -> None:
     assert cfg.gate_threshold == pytest.approx(13.8155, abs=1e-3)
     with pytest.raises(Exception, match="gate_probability"):
         from_mapping(EstimatorConfig, {"gate_probability": 1.5}, where="estimator.yaml")
+
+
+def _bounce_track(model: PhysicsPuckModel, tangential_error: float) -> tuple[np.ndarray, np.ndarray]:
+    """1 kHz truth of a puck hitting the side rim at 0.25 s, whose tangential velocity
+    after the bounce is ``tangential_error`` [m/s] off what the model predicts (spin)."""
+    y_wall = TABLE.y_rim - TABLE.puck_radius
+    s = np.array([CENTRE[0] - 0.3, y_wall - 0.25 * 1.0, 0.8, 1.0])
+    zero = np.zeros((4, 4))
+    states, bounced = [s], False
+    for _ in range(600):
+        res = model.step(s, zero, DT_TRUE)
+        s = res.mean.copy()
+        if res.mode == Mode.WALL and not bounced:
+            s[2] += tangential_error  # the side rim's tangent is x
+            bounced = True
+        states.append(s)
+    assert bounced
+    return np.arange(601) * DT_TRUE, np.array(states)
+
+
+def _velocity_errors_after_bounce(model: PhysicsPuckModel, config: EstimatorConfig,
+                                  x: np.ndarray, t: np.ndarray) -> tuple[PuckEKF, np.ndarray]:
+    rng = np.random.default_rng(21)
+    ekf = PuckEKF(config, model, TABLE)
+    errs = []
+    for k in _mocap_indices(0.6):
+        ekf.update(t[k], x[k, :2] + rng.normal(0, SIGMA, 2))
+        b = ekf.belief_at(t[k])
+        errs.append((t[k], float(np.linalg.norm(b.mean[2:] - x[k, 2:]))))
+    return ekf, np.array(errs)
+
+
+def test_a_bounce_the_model_gets_wrong_inflates_instead_of_gating(
+        model: PhysicsPuckModel, config: EstimatorConfig) -> None:
+    """A rim bounce 0.5 m/s off the model (what spin does) is absorbed by the next
+    sample, with no gated sample and no reset; without the post-contact inflation the
+    samples are gated until the teleport logic re-initialises (3 samples, 25 ms)."""
+    t, x = _bounce_track(model, 0.5)
+    ekf, errs = _velocity_errors_after_bounce(model, config, x, t)
+    assert ekf.counters.inflated >= 1
+    assert ekf.counters.gated == 0 and ekf.counters.resets == 0
+    late = errs[(errs[:, 0] > 0.29) & (errs[:, 0] < 0.6)]
+    assert late[:, 1].max() < 0.05
+    plain = dataclasses.replace(config, contact_window=0.0)
+    ekf0, errs0 = _velocity_errors_after_bounce(model, plain, x, t)
+    assert ekf0.counters.inflated == 0
+    assert ekf0.counters.gated >= 2 and ekf0.counters.resets == 1
+    after = (errs[:, 0] > 0.25) & (errs[:, 0] <= 0.35)
+    rmse = math.sqrt(float(np.mean(errs[after, 1] ** 2)))
+    rmse0 = math.sqrt(float(np.mean(errs0[after, 1] ** 2)))
+    assert rmse < 0.7 * rmse0
+
+
+def test_an_outlier_right_after_a_bounce_is_still_gated(
+        model: PhysicsPuckModel, config: EstimatorConfig) -> None:
+    t, x = _bounce_track(model, 0.0)
+    k_bounce = int(np.flatnonzero(np.diff(np.sign(x[:, 3])) != 0)[0])
+    rng = np.random.default_rng(22)
+    ekf = PuckEKF(config, model, TABLE)
+    statuses = {}
+    for k in _mocap_indices(0.6):
+        z = x[k, :2] + rng.normal(0, SIGMA, 2)
+        if k_bounce + 5 < k <= k_bounce + 30 and "outlier" not in statuses:
+            statuses["outlier"] = ekf.update(t[k], z + np.array([0.0, -0.1]))
+            continue
+        ekf.update(t[k], z)
+    assert statuses["outlier"] == UpdateStatus.GATED
+    assert ekf.counters.inflated == 0 and ekf.counters.resets == 0
+
+
+def test_time_going_back_forgets_the_last_contact(model: PhysicsPuckModel,
+                                                  config: EstimatorConfig) -> None:
+    """A looping bag: after the time reset, the contact of the first pass (now in the
+    future) must not make ordinary samples inflate the covariance."""
+    t, x = _bounce_track(model, 0.0)
+    rng = np.random.default_rng(23)
+    ekf = PuckEKF(config, model, TABLE)
+    idx = _mocap_indices(0.6)
+    for _ in range(2):
+        for k in idx:
+            ekf.update(t[k], x[k, :2] + rng.normal(0, SIGMA, 2))
+    assert ekf.counters.resets_by_reason.get(ResetReason.TIME_RESET.value) == 1
+    assert ekf.counters.inflated == 0 and ekf.counters.gated == 0

@@ -423,3 +423,34 @@ def test_prediction_is_not_rolled_out_while_nobody_subscribes(ctx: Context) -> N
         time.sleep(0.05)  # a rollout already queued would land now
         late = st.node.counters().get("predictions_published", 0)
     assert late - published <= 1  # at most the one queued before the subscriber left
+
+
+def test_predictions_go_on_when_the_rollout_process_dies(ctx: Context) -> None:
+    """Rollouts run in a child process; kill it mid-stream and the node's worker rolls
+    out itself, counts the failure once, and every prediction stays finite."""
+    stamps, truth = track(1, (-0.3, 0.2, 1.2, 1.6), 2.4)
+    half = stamps.size // 2
+    with running(ctx, "pose") as st:
+        remote = st.node._remote
+        assert remote is not None
+        deadline = time.monotonic() + 30.0
+        while not remote.ready:  # the child's imports
+            assert time.monotonic() < deadline, "rollout process never became ready"
+            time.sleep(0.05)
+        rng = np.random.default_rng(4)
+        st.run(stamps[:half], truth[:half], rng)
+        published_before = st.node.counters().get("predictions_published", 0)
+        remote._proc.kill()
+        remote._proc.join(5.0)
+        st.run(stamps[half:], truth[half:], rng)
+        st.probe.wait(lambda: len(st.probe.predictions) == st.node.counters().get(
+            "predictions_published", -1))
+        counters = st.node.counters()
+        preds = [puck_prediction_from_msg(m) for m in list(st.probe.predictions)]
+    assert published_before >= 10
+    assert counters.get("prediction_process_failures", 0) == 1
+    assert st.node._remote is None
+    # the second half (1.2 s at 50 Hz) still publishes rollouts, from the worker thread
+    assert counters["predictions_published"] - published_before >= 20
+    full = [p for p in preds if p is not None and p.t_offsets.size]
+    assert all(np.all(np.isfinite(p.pos)) and np.all(np.isfinite(p.cov)) for p in full)

@@ -718,19 +718,33 @@ class PiecewiseLinearPuckModel:
         self, s: np.ndarray, h: float, mal: np.ndarray | None, live: np.ndarray,
         elapsed: np.ndarray, line_x: float | None, crossed: np.ndarray,
     ) -> np.ndarray:
-        """[N] True where no contact or line crossing can happen within h (conservative)."""
+        """[N] True where no contact or line crossing can happen within h (conservative).
+
+        The distance to a rim over the step is at least its start value, plus h times
+        the approach speed (when approaching), minus h^2 times the acceleration; to the
+        mallet, the closest approach of the relative straight line, minus the same
+        acceleration term and a margin. A puck moving away from a rim or the mallet
+        stays quiet however close it is.
+        """
         f = self._field(s)
-        speed = np.linalg.norm(s[:, 2:], axis=1)
-        reach = h * (speed + h * np.linalg.norm(f[:, 2:], axis=1)) * _REACH_MARGIN + _REACH_ABS
+        v = s[:, 2:]
+        curve = h * h * np.linalg.norm(f[:, 2:], axis=1) * _REACH_MARGIN + _REACH_ABS
         gap = s[:, :2] @ self._normals.T - self._offsets
+        approach = np.minimum(v @ self._normals.T, 0.0) * (h * _REACH_MARGIN)
         in_goal = np.abs(s[:, 0] - self.centre_base[0]) > self._x_out
-        quiet = np.all(gap > reach[:, None], axis=1) | in_goal
+        quiet = np.all(gap + approach > curve[:, None], axis=1) | in_goal
         if mal is not None and live.any():
-            pm = mal[:, :2] + mal[:, 2:] * elapsed[:, None]
-            vm = np.linalg.norm(mal[:, 2:], axis=1)
-            dist = np.linalg.norm(s[:, :2] - pm, axis=1) - self._contact_dist
-            quiet &= ~live | (dist > reach + h * vm * _REACH_MARGIN)
+            d = s[:, :2] - (mal[:, :2] + mal[:, 2:] * elapsed[:, None])
+            u = v - mal[:, 2:]
+            du = np.einsum("ni,ni->n", d, u)
+            uu = np.einsum("ni,ni->n", u, u)
+            t_min = np.clip(-du / np.maximum(uu, 1e-300), 0.0, h)
+            closest = np.sqrt(np.maximum(np.einsum("ni,ni->n", d, d) + t_min * (2.0 * du + t_min * uu), 0.0))
+            margin = curve + (_REACH_MARGIN - 1.0) * h * np.sqrt(uu)
+            quiet &= ~live | (closest - self._contact_dist > margin)
         if line_x is not None:
+            speed = np.linalg.norm(v, axis=1)
+            reach = h * (speed + h * np.linalg.norm(f[:, 2:], axis=1)) * _REACH_MARGIN + _REACH_ABS
             quiet &= crossed | (np.abs(s[:, 0] - line_x) > reach)
         return quiet
 
@@ -744,14 +758,20 @@ class PiecewiseLinearPuckModel:
         gen = self._gen_rows
         ax = gen[0][0] * x + gen[0][1] * y + gen[0][2] * vx + gen[0][3] * vy + gen[0][4]
         ay = gen[1][0] * x + gen[1][1] * y + gen[1][2] * vx + gen[1][3] * vy + gen[1][4]
-        reach = (h * (math.hypot(vx, vy) + h * math.hypot(ax, ay)) * _REACH_MARGIN
-                 + _REACH_ABS)
+        curve = h * h * math.hypot(ax, ay) * _REACH_MARGIN + _REACH_ABS
+        hm = h * _REACH_MARGIN
         in_goal = abs(x - self._centre_x) > self._x_out
-        quiet = in_goal or all(nx * x + ny * y - c > reach for nx, ny, c in self._planes)
+        quiet = in_goal or all(nx * x + ny * y - c + min(nx * vx + ny * vy, 0.0) * hm > curve
+                               for nx, ny, c in self._planes)
         if quiet and mal is not None:
             m = mal.reshape(4)
-            dist = math.hypot(x - float(m[0]), y - float(m[1])) - self._contact_dist
-            quiet = dist > reach + h * math.hypot(float(m[2]), float(m[3])) * _REACH_MARGIN
+            dx, dy = x - float(m[0]), y - float(m[1])
+            ux, uy = vx - float(m[2]), vy - float(m[3])
+            du, uu = dx * ux + dy * uy, ux * ux + uy * uy
+            t_min = min(max(-du / uu, 0.0), h) if uu > 0.0 else 0.0
+            closest = math.sqrt(max(dx * dx + dy * dy + t_min * (2.0 * du + t_min * uu), 0.0))
+            margin = curve + (_REACH_MARGIN - 1.0) * h * math.sqrt(uu)
+            quiet = closest - self._contact_dist > margin
         return quiet
 
     # ---- one step for a batch
@@ -979,7 +999,7 @@ class PiecewiseLinearPuckModel:
         p_pre = cast(np.ndarray, out.wall_pre_cov)[0]
         vn = float(nrm @ pre[2:])
         rest = dt - tau
-        if vn >= 0.0 or rest <= 0.0:
+        if vn >= 0.0 or rest <= 0.0 or rest > self.settings.max_substep:
             return mean, cov
         sig = self._mix_sigma_tau(p_pre, nrm, vn)
         p_alt = float(_norm_cdf(-rest / sig)) if sig > 0.0 else 0.0
@@ -1003,7 +1023,8 @@ class PiecewiseLinearPuckModel:
                 continue
             ta = gap[i] / -vn[i]
             sig = self._mix_sigma_tau(cov, self._normals[i], float(vn[i]))
-            if sig <= 0.0 or ta > _MIX_SIGMAS * sig:
+            # only a contact due within one sub-step (the flow's series holds that far)
+            if sig <= 0.0 or ta > _MIX_SIGMAS * sig or ta > self.settings.max_substep:
                 continue
             if self._end[i]:
                 y_hit = mean[1] + mean[3] * ta

@@ -4,8 +4,20 @@ The belief is the state ``(x, y, vx, vy)`` in our base frame at the time of the 
 accepted mocap sample. Each sample is processed at its own timestamp: the belief is
 predicted from its time to the sample's with the mode model (contacts split the step;
 the Jacobian includes the saltation at a contact), then updated with the position
-(``R = sigma^2 I``, Joseph form). A sample whose Mahalanobis distance exceeds the
+(``R = sigma^2 I``, Joseph form). The filter adds a small white-acceleration noise
+(``accel_noise_density``) to the model's free-flight noise: the fitted free flow is
+near exact in the sim, and a filter with no process noise at all grows overconfident
+over a long slide. A sample whose Mahalanobis distance exceeds the
 chi-square (2 dof) gate is rejected and counted.
+
+Right after a contact the gate is not applied as is: what a rim or a mallet does to the
+puck depends on its spin, which the state does not carry, so the first samples after a
+contact can sit far outside a covariance that is right on average. Within
+``contact_window`` of a predicted contact, a sample beyond the
+``contact_gate_probability`` quantile is explained by the smallest extra velocity
+variance injected at the contact (at most ``contact_velocity_sigma_max`` squared) that
+brings it to that quantile, and is then used (counted as ``inflated``); one that no
+such variance explains is gated as usual.
 
 Re-initialisation: after a loss (no valid sample for more than ``loss_timeout``), after
 a jump (``teleport_samples`` gated samples in a row that fit one free slide: the puck
@@ -49,6 +61,18 @@ __all__ = [
 ]
 
 _H = np.hstack([np.eye(2), np.zeros((2, 2))])
+_EYE4 = np.eye(4)
+# white acceleration on (x, y, vx, vy): Q = q (dt^3/3 _QA + dt^2/2 _QB + dt _QC)
+_QA = np.diag([1.0, 1.0, 0.0, 0.0])
+_QB = np.kron(np.array([[0.0, 1.0], [1.0, 0.0]]), np.eye(2))
+_QC = np.diag([0.0, 0.0, 1.0, 1.0])
+
+
+def _inv2(m: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive definite 2x2 matrix (closed form)."""
+    a, b, d = float(m[0, 0]), float(m[0, 1]), float(m[1, 1])
+    det = a * d - b * b
+    return np.array([[d, -b], [-b, a]]) / det
 
 
 @dataclass(frozen=True)
@@ -73,6 +97,18 @@ class EstimatorConfig:
     init_vel_var_min: float = param(1e-6, unit="m^2/s^2", lo=0.0, hi=10.0)
     unknown_cov_diag: tuple[float, ...] = param(
         (1.0, 0.3, 9.0, 9.0), unit="m^2, m^2, m^2/s^2, m^2/s^2", length=4, lo=1e-9, hi=1e3)
+    accel_noise_density: float = param(
+        3e-9, unit="m^2/s^3", lo=0.0, hi=1.0,
+        doc="white-acceleration noise the filter adds to the model's free-flight noise")
+    contact_window: float = param(
+        0.03, unit="s", lo=0.0, hi=1.0,
+        doc="after a predicted contact, gated samples inflate the covariance for this long")
+    contact_velocity_sigma_max: float = param(
+        0.5, unit="m/s", lo=0.0, hi=10.0,
+        doc="largest extra velocity std a sample after a contact may ask for")
+    contact_gate_probability: float = param(
+        0.99, lo=0.5, hi=0.999999999,
+        doc="after a contact, samples beyond this chi-square (2 dof) quantile inflate")
 
     @property
     def gate_threshold(self) -> float:
@@ -145,18 +181,19 @@ class EKFCounters:
     resets_by_reason: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
     mallet_ignored: int = 0
+    inflated: int = 0
 
     def copy(self) -> EKFCounters:
         return EKFCounters(self.samples, self.updates, self.gated, self.resets,
                            self.initialisations, dict(self.resets_by_reason),
-                           dict(self.rejected), self.mallet_ignored)
+                           dict(self.rejected), self.mallet_ignored, self.inflated)
 
 
 def _sym_pd(p: np.ndarray, floor: float) -> np.ndarray:
     """Symmetrise and lift eigenvalues below ``floor``."""
     p = 0.5 * (p + p.T)
     try:
-        np.linalg.cholesky(p - floor * np.eye(p.shape[0]))
+        np.linalg.cholesky(p - floor * (_EYE4 if p.shape[0] == 4 else np.eye(p.shape[0])))
         return p
     except np.linalg.LinAlgError:
         w, v = np.linalg.eigh(p)
@@ -179,6 +216,7 @@ class PuckEKF:
         self.model = model
         self.table = table
         self._gate = config.gate_threshold
+        self._contact_gate = min(float(chi2.ppf(config.contact_gate_probability, 2)), self._gate)
         self._r = config.mocap_sigma**2 * np.eye(2)
         self._centre = table.table_to_base(np.zeros(2))
         x_lim, y_lim = table.x_rim, table.y_rim
@@ -194,6 +232,7 @@ class PuckEKF:
         self._mean = np.concatenate([self._centre, np.zeros(2)])
         self._cov = np.diag(config.unknown_cov_diag).astype(float)
         self._mode = Mode.FREE
+        self._t_contact = -math.inf  # [s] end of the last step that met a contact
 
     # ---- read side
     @property
@@ -317,6 +356,7 @@ class PuckEKF:
 
     def _start_init(self) -> None:
         self._tracking = False
+        self._t_contact = -math.inf
         self._init_buf.clear()
         self._gated_buf.clear()
         self._cov = np.diag(self.config.unknown_cov_diag).astype(float)
@@ -386,19 +426,31 @@ class PuckEKF:
             m0 = MalletState(mallet.pos - mallet.vel * dt, mallet.vel)
         res = self.model.step(self._mean, self._cov, dt, m0, mix_contacts=True)
         mean, cov = res.mean, res.cov
+        q_a = self.config.accel_noise_density
+        if q_a > 0.0 and dt > 0.0:
+            cov = cov + q_a * (dt**3 / 3.0 * _QA + dt**2 / 2.0 * _QB + dt * _QC)
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
             self._count_reset(ResetReason.DIVERGED)
             self._start_init()
             return self._initialise_with(t, z)
         cov = _sym_pd(cov, self.config.cov_floor)
+        if res.mode != Mode.FREE:
+            self._t_contact = t
         innov = z - mean[:2]
-        s_mat = cov[:2, :2] + self._r
-        d2 = float(innov @ np.linalg.solve(s_mat, innov))
-        if d2 > self._gate:
-            self._counters.gated += 1
-            return self._handle_gated(t, z, mean)
-        gain = np.linalg.solve(s_mat, cov[:2, :]).T  # K = P H^T S^-1
-        i_kh = np.eye(4) - gain @ _H
+        s_inv = _inv2(cov[:2, :2] + self._r)
+        d2 = float(innov @ s_inv @ innov)
+        tau = t - self._t_contact
+        after_contact = 0.0 <= tau <= self.config.contact_window
+        if d2 > (self._contact_gate if after_contact else self._gate):
+            beta = self._inflation(innov, cov[:2, :2], tau) if after_contact else None
+            if beta is None:
+                self._counters.gated += 1
+                return self._handle_gated(t, z, mean)
+            self._counters.inflated += 1
+            cov = cov + beta * (tau * tau * _QA + tau * _QB + _QC)
+            s_inv = _inv2(cov[:2, :2] + self._r)
+        gain = cov[:, :2] @ s_inv  # K = P H^T S^-1
+        i_kh = _EYE4 - gain @ _H
         self._mean = mean + gain @ innov
         self._cov = _sym_pd(i_kh @ cov @ i_kh.T + gain @ self._r @ gain.T, self.config.cov_floor)
         self._t_state = self._t_valid = t
@@ -406,6 +458,39 @@ class PuckEKF:
         self._gated_buf.clear()
         self._counters.updates += 1
         return UpdateStatus.ACCEPTED
+
+    def _inflation(self, innov: np.ndarray, p_pos: np.ndarray, tau: float) -> float | None:
+        """Smallest extra velocity variance ``beta`` [m^2/s^2] at a contact ``tau`` [s] ago
+        that brings ``innov`` inside the gate (position variance grows by ``beta tau^2``).
+
+        None when even ``contact_velocity_sigma_max`` leaves the sample outside the gate
+        (an outlier, not a contact the model got wrong).
+        """
+        r2 = self.config.mocap_sigma**2
+        lam, vec = np.linalg.eigh(p_pos / r2)
+        lam = np.maximum(lam, 0.0) + 1.0
+        u2 = (vec.T @ innov) ** 2 / r2
+        scale = tau * tau / r2
+        target = self._contact_gate
+
+        def d2(beta: float) -> float:
+            return float(np.sum(u2 / (lam + beta * scale)))
+
+        hi = self.config.contact_velocity_sigma_max**2
+        if scale <= 0.0 or d2(hi) > self._gate:
+            return None
+        if d2(hi) > target:
+            return hi
+        lo = 0.0
+        for _ in range(40):  # bisection: d2 falls monotonically with beta
+            mid = 0.5 * (lo + hi)
+            if d2(mid) > target:
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo < 1e-3 * hi:
+                break
+        return hi
 
     def _handle_gated(self, t: float, z: np.ndarray, predicted: np.ndarray) -> UpdateStatus:
         buf = self._gated_buf

@@ -473,8 +473,11 @@ class RateLimitedLog:
         self._last: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
 
-    def warn(self, key: str, message: str) -> bool:
+    def warn(self, key: str, message: str | Callable[[], str]) -> bool:
         """Log ``message`` unless ``key`` was logged less than ``period_s`` ago.
+
+        ``message`` may be a callable, called only when the line is written (a flood
+        of bad input then costs no formatting).
 
         Returns:
             True when the line was written.
@@ -486,7 +489,8 @@ class RateLimitedLog:
             return False
         n = self._suppressed.pop(key, 0)
         self._last[key] = now
-        self._logger.warning(message + (f" ({n} more since the last such line)" if n else ""))
+        text = message() if callable(message) else message
+        self._logger.warning(text + (f" ({n} more since the last such line)" if n else ""))
         return True
 
 

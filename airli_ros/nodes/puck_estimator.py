@@ -19,10 +19,12 @@ for the filter's loss timeout); ``airli_msgs/PuckPrediction`` at
 ``prediction_rate_hz`` on the node's ROS clock: the mean and covariance rolled out with
 rim contacts from the latest posterior (stamped with its time) until our goal line or
 the horizon, with the probability of crossing our goal mouth; an empty prediction
-(no points) while the belief is unusable. Rollouts run on a worker thread so that a
-mocap sample never waits behind one, and only while the prediction topic has a
-subscriber (``predictions_unread`` counts the ticks skipped; no node of the graph
-reads it, viewers and recorders do).
+(no points) while the belief is unusable. Rollouts (5-10 ms each) run in a child
+process (``prediction_process``), handed over by a worker thread that waits on a pipe
+without holding the GIL, so that a mocap sample never waits behind one; if the child
+dies, the thread rolls out itself (``prediction_process_failures``). They run only
+while the prediction topic has a subscriber (``predictions_unread`` counts the ticks
+skipped; no node of the graph reads it, viewers and recorders do).
 
 Time: stamps are the measurement's; the node clock (``use_sim_time`` honoured) only
 rejects samples stamped in the future and drives the prediction timer and the loss
@@ -39,9 +41,12 @@ import argparse
 import collections
 import dataclasses
 import math
+import multiprocessing
+import signal
 import sys
 import threading
 import time
+from multiprocessing.connection import Connection
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -145,6 +150,11 @@ class PuckEstimatorParams:
                                 doc="one warning per bad-input reason per period")
     switch_interval_s: float = param(0.0002, unit="s", lo=1e-5, hi=0.1,
                                      doc="Python thread switch interval while predicting")
+    prediction_process: bool = param(
+        True, doc="roll out predictions in a child process (false: on the worker thread)")
+    prediction_timeout_s: float = param(
+        2.0, unit="s", lo=0.01, hi=60.0,
+        doc="a child that has not answered a rollout in this long is taken for dead")
     timing_window: int = param(2000, lo=10, hi=1000000,
                                doc="samples kept for the processing-time figures")
 
@@ -178,6 +188,124 @@ class _PredictionJob:
     t: float
     mean: np.ndarray
     cov: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Rollout:
+    """What a prediction rollout needs besides the posterior (picklable: it goes to the
+    child process whole)."""
+
+    model: PiecewiseLinearPuckModel
+    horizon: float
+    dt: float
+    goal_x: float
+    goal_y: float
+    goal_half: float
+    goal_samples: int
+    frame_id: str
+
+    def __call__(self, job: _PredictionJob, rng: np.random.Generator) -> PuckPredictionData:
+        m = self.model
+        roll = m.rollout(job.mean, job.cov, horizon=self.horizon, dt=self.dt,
+                         until_x=self.goal_x)
+        if self.goal_samples > 0:
+            mc = m.sample_rollouts(job.mean, job.cov, self.goal_samples, rng,
+                                   horizon=self.horizon, dt=self.dt, until_x=self.goal_x)
+            p_goal = mc.p_cross_within(self.goal_y - self.goal_half, self.goal_y + self.goal_half)
+        else:
+            p_goal = self._p_goal_gaussian(roll.crossed, roll.state_cross, roll.cov_cross)
+        ok = bool(np.all(np.isfinite(roll.mean)) and np.all(np.isfinite(roll.cov)))
+        n = roll.t.size if ok else 0
+        return PuckPredictionData(
+            t=job.t, frame_id=self.frame_id, t_offsets=roll.t[:n],
+            pos=roll.mean[:n, :2], vel=roll.mean[:n, 2:], cov=roll.cov[:n],
+            p_goal_ours=p_goal if math.isfinite(p_goal) else 0.0)
+
+    def _p_goal_gaussian(self, crossed: bool, state: np.ndarray, cov: np.ndarray) -> float:
+        """P(|y| <= goal half width) for the mean's crossing of our goal line, else 0."""
+        if not crossed or not (np.all(np.isfinite(state)) and np.all(np.isfinite(cov))):
+            return 0.0
+        sd = math.sqrt(max(float(cov[1, 1]), 0.0))
+        y = float(state[1]) - self.goal_y
+        if sd <= 0.0:
+            return float(abs(y) <= self.goal_half)
+        cdf = lambda u: 0.5 * math.erfc(-u / math.sqrt(2.0))  # noqa: E731
+        return cdf((self.goal_half - y) / sd) - cdf((-self.goal_half - y) / sd)
+
+
+def _rollout_server(conn: Connection, rollout: _Rollout, seed: int) -> None:
+    """Child process: answer each posterior sent on ``conn`` with its rollout, until
+    ``None`` or the parent's end of the pipe closes."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    rng = np.random.default_rng(seed)
+    conn.send("ready")
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        try:
+            conn.send(rollout(job, rng))
+        except Exception as exc:  # noqa: BLE001 -- reported to the parent, never fatal
+            conn.send(exc)
+
+
+class _RolloutProcess:
+    """A child process that rolls out predictions (see :func:`_rollout_server`)."""
+
+    def __init__(self, rollout: _Rollout, seed: int, timeout: float) -> None:
+        ctx = multiprocessing.get_context("spawn")  # never fork a process holding DDS threads
+        self._conn, child = ctx.Pipe()
+        self._timeout = timeout
+        self._proc = ctx.Process(target=_rollout_server, args=(child, rollout, seed),
+                                 name="puck-prediction-rollouts", daemon=True)
+        self._proc.start()
+        child.close()
+        self._ready = False  # the child says so once its imports are done
+
+    @property
+    def ready(self) -> bool:
+        """Whether the child has started (until then the caller rolls out itself)."""
+        if not self._ready and self._conn.poll(0):
+            try:
+                self._ready = self._conn.recv() == "ready"
+            except (EOFError, OSError):
+                return False
+        return self._ready
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def predict(self, job: _PredictionJob) -> PuckPredictionData:
+        """The rollout of ``job`` (the child must be :attr:`ready`); raises RuntimeError
+        when the child does not answer."""
+        try:
+            self._conn.send(job)
+            if not self._conn.poll(self._timeout):
+                raise RuntimeError(f"no answer from the rollout process in {self._timeout:g} s")
+            out = self._conn.recv()
+        except (EOFError, OSError) as exc:
+            raise RuntimeError(f"rollout process gone ({exc})") from exc
+        if isinstance(out, Exception):
+            raise RuntimeError(f"rollout failed in the child: {out!r}")
+        return out
+
+    def close(self) -> None:
+        try:
+            self._conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+        self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._conn.close()
 
 
 class PuckEstimatorNode(Node):
@@ -219,6 +347,7 @@ class PuckEstimatorNode(Node):
             kwargs["namespace"] = namespace
         super().__init__(node_name, **kwargs)
         self._worker: threading.Thread | None = None
+        self._remote: _RolloutProcess | None = None
         try:
             self._setup(params, topics, model, estimator, table)
         except BaseException:
@@ -244,8 +373,13 @@ class PuckEstimatorNode(Node):
         self.ekf = PuckEKF(self.estimator, self.model, self.table)
         self._prediction_model = self._make_prediction_model()
         self.kinematics = IiwaKinematics(load_robot(p.robot_file))
-        self._goal_x = self.table.base_offset_x - (self.table.x_rim - self.table.puck_radius)
-        self._goal_half = self.table.goal_half_width
+        goal_x = self.table.base_offset_x - (self.table.x_rim - self.table.puck_radius)
+        self._rollout = _Rollout(
+            model=self._prediction_model, horizon=p.prediction_horizon_s,
+            dt=p.prediction_dt_s, goal_x=goal_x,
+            goal_y=float(self.table.table_to_base(np.zeros(2))[1]),
+            goal_half=self.table.goal_half_width, goal_samples=p.goal_samples,
+            frame_id=self.topics.base_frame)
         self._rng = np.random.default_rng(p.goal_seed)
         # joint state of our arm: (stamp, q, dq); mallet from it, cached per stamp
         self._joints: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -276,8 +410,12 @@ class PuckEstimatorNode(Node):
         self._job_cond = threading.Condition()
         self._stopping = False
         if p.prediction_rate_hz > 0.0:
-            # a rollout on the worker holds the GIL for up to the switch interval while a
-            # mocap sample waits: keep that wait short (process-wide, never lengthened)
+            if p.prediction_process:
+                self._remote = _RolloutProcess(self._rollout, p.goal_seed,
+                                               p.prediction_timeout_s)
+            # a rollout on the worker (no child, or after it died) holds the GIL for up
+            # to the switch interval while a mocap sample waits: keep that wait short
+            # (process-wide, never lengthened)
             sys.setswitchinterval(min(sys.getswitchinterval(), p.switch_interval_s))
             self._worker = threading.Thread(target=self._prediction_worker, daemon=True,
                                             name="puck-prediction")
@@ -306,7 +444,8 @@ class PuckEstimatorNode(Node):
         c = self.ekf.counters
         out = self._diag.counters()
         out.update({"updates": c.updates, "gated": c.gated, "resets": c.resets,
-                    "initialisations": c.initialisations, "mallet_ignored": c.mallet_ignored})
+                    "initialisations": c.initialisations, "mallet_ignored": c.mallet_ignored,
+                    "inflated": c.inflated})
         out.update({f"resets/{k}": v for k, v in c.resets_by_reason.items()})
         out.update({f"rejected/{k}": v for k, v in c.rejected.items()})
         return out
@@ -405,10 +544,11 @@ class PuckEstimatorNode(Node):
     def _note(self, status: UpdateStatus, t: float, z: np.ndarray) -> None:
         if status.rejected:
             self._log.warn(f"rejected/{status.value}",
-                           f"mocap sample rejected ({status.value}: stamp {t:.6f} s, z {z})")
+                           lambda: f"mocap sample rejected ({status.value}: stamp {t:.6f} s, "
+                                   f"z {z})")
         elif status == UpdateStatus.GATED:
-            self._log.warn("gated", f"mocap sample gated (stamp {t:.6f} s, z {z}); "
-                                    f"{self.ekf.counters.gated} so far")
+            self._log.warn("gated", lambda: f"mocap sample gated (stamp {t:.6f} s, z {z}); "
+                                            f"{self.ekf.counters.gated} so far")
         elif status == UpdateStatus.INITIALISED and self.ekf.counters.resets:
             self._log.warn("reset", f"puck re-acquired at {t:.6f} s "
                                     f"(resets {self.ekf.counters.resets_by_reason})")
@@ -502,36 +642,18 @@ class PuckEstimatorNode(Node):
                 self._internal_error("prediction", exc)
 
     def _predict(self, job: _PredictionJob) -> PuckPredictionData:
-        p = self.params
-        m = self._prediction_model
-        roll = m.rollout(job.mean, job.cov, horizon=p.prediction_horizon_s,
-                         dt=p.prediction_dt_s, until_x=self._goal_x)
-        if p.goal_samples > 0:
-            mc = m.sample_rollouts(job.mean, job.cov, p.goal_samples, self._rng,
-                                   horizon=p.prediction_horizon_s, dt=p.prediction_dt_s,
-                                   until_x=self._goal_x)
-            c_y = self.table.table_to_base(np.zeros(2))[1]
-            p_goal = mc.p_cross_within(c_y - self._goal_half, c_y + self._goal_half)
-        else:
-            p_goal = self._p_goal_gaussian(roll.crossed, roll.state_cross, roll.cov_cross)
-        ok = bool(np.all(np.isfinite(roll.mean)) and np.all(np.isfinite(roll.cov)))
-        n = roll.t.size if ok else 0
-        return PuckPredictionData(
-            t=job.t, frame_id=self.topics.base_frame, t_offsets=roll.t[:n],
-            pos=roll.mean[:n, :2], vel=roll.mean[:n, 2:], cov=roll.cov[:n],
-            p_goal_ours=p_goal if math.isfinite(p_goal) else 0.0)
-
-    def _p_goal_gaussian(self, crossed: bool, state: np.ndarray, cov: np.ndarray) -> float:
-        """P(|y| <= goal half width) for the mean's crossing of our goal line, else 0."""
-        if not crossed or not (np.all(np.isfinite(state)) and np.all(np.isfinite(cov))):
-            return 0.0
-        c_y = self.table.table_to_base(np.zeros(2))[1]
-        sd = math.sqrt(max(float(cov[1, 1]), 0.0))
-        y = float(state[1]) - c_y
-        if sd <= 0.0:
-            return float(abs(y) <= self._goal_half)
-        cdf = lambda u: 0.5 * math.erfc(-u / math.sqrt(2.0))  # noqa: E731
-        return cdf((self._goal_half - y) / sd) - cdf((-self._goal_half - y) / sd)
+        """The rollout of ``job``: by the child process while it answers, else here."""
+        remote = self._remote
+        if remote is not None and (remote.ready or not remote.alive):
+            try:
+                return remote.predict(job)
+            except RuntimeError as exc:
+                self._remote = None
+                self._diag.increment("prediction_process_failures")
+                self.get_logger().error(f"prediction rollouts move to the node's own thread: "
+                                        f"{exc}")
+                remote.close()
+        return self._rollout(job, self._rng)
 
     # ---------------------------------------------------------------- life cycle
     def destroy_node(self) -> None:
@@ -543,6 +665,9 @@ class PuckEstimatorNode(Node):
                 self._job_cond.notify_all()
             worker.join(timeout=5.0)
             self._worker = None
+        remote, self._remote = self._remote, None
+        if remote is not None:
+            remote.close()
         super().destroy_node()
 
     def _fill_diagnostics(self, d: Diagnostics) -> None:
@@ -552,7 +677,7 @@ class PuckEstimatorNode(Node):
         d.set("update_rate_hz", float((c.updates - n0) / max(now - t0, 1e-9)))
         self._rate_mark = (now, c.updates)
         for key, value in (("updates", c.updates), ("gated", c.gated), ("resets", c.resets),
-                           ("initialisations", c.initialisations)):
+                           ("initialisations", c.initialisations), ("inflated", c.inflated)):
             d.set(f"filter/{key}", value)
         for k, v in c.resets_by_reason.items():
             d.set(f"filter/resets/{k}", v)
