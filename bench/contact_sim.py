@@ -92,6 +92,7 @@ PREPARE_EVAL = 1.5    # [s] prepare outcome judged this long after the contact
 N_BINS = 10           # [-] calibration bins (deciles of the predictions)
 MIN_BIN = 10          # [-] bins with fewer shots are shown but not judged
 CALIB_TOL = 0.1       # [-] |mean predicted - realised rate| target
+DIR_BINS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0), (30.0, 181.0))  # [deg] |planned direction| bins of the report (direct shots near 0, banks wide)
 DEFEND_TARGET = 0.9   # [-] fraction of contacts
 PREPARE_TARGET = 0.8  # [-]
 MAX_PERIODS = 2000    # [-] safety stop of an episode (the referee ends one at 500)
@@ -199,6 +200,7 @@ class Shot:
     dir_error_deg: float        # [deg] realised - planned post-contact direction (wrapped), NaN if unknown
     mallet_speed_ratio: float   # [-] realised / planned mallet speed at contact, NaN if planned ~0
     time_error: float           # [s] realised - planned contact time
+    planned_dir_deg: float = math.nan  # [deg] planned post-contact puck direction (0: straight at their goal)
 
 
 @dataclass(frozen=True)
@@ -256,7 +258,9 @@ class _PendingShot:
         speed = self.speed_at_line if reached else (self.last.speed() if self.last is not None else math.nan)
         return Shot(seed=self.seed, t=self.t, p_goal=self.p_goal, expected_speed=self.expected_speed,
                     goal=bool(goal), speed_at_line=float(speed), reached_line=reached,
-                    dir_error_deg=err, mallet_speed_ratio=float(ratio), time_error=self.t - self.t_plan)
+                    dir_error_deg=err, mallet_speed_ratio=float(ratio), time_error=self.t - self.t_plan,
+                    planned_dir_deg=(math.degrees(self.planned_dir) if self.planned_dir is not None
+                                     else math.nan))
 
 
 class HitRecorder:
@@ -656,6 +660,12 @@ def _hit_rows(records: list[EpisodeRecord], wall: float) -> list[Row]:
     rows.append(("  shots that never reached the line (short)",
                  f"{sum(not s.reached_line for s in shots)} (last speed median "
                  f"{_pct([s.speed_at_line for s in shots if not s.reached_line], 50):.2f} m/s)", "", None))
+    for lo, hi in DIR_BINS:
+        sel = [s for s in shots if lo <= abs(s.planned_dir_deg) < hi]
+        if sel:
+            rows.append((f"  planned direction |a| in [{lo:g}, {hi:g}) deg: n {len(sel)}",
+                         f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
+                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
     err = [abs(s.dir_error_deg) for s in shots]
     rows.append(("direction error |realised - planned| median / p90",
                  f"{_pct(err, 50):.1f} / {_pct(err, 90):.1f} deg", "(explains)", None))
