@@ -92,6 +92,8 @@ PREPARE_EVAL = 1.5    # [s] prepare outcome judged this long after the contact
 N_BINS = 10           # [-] calibration bins (deciles of the predictions)
 MIN_BIN = 10          # [-] bins with fewer shots are shown but not judged
 CALIB_TOL = 0.1       # [-] |mean predicted - realised rate| target
+X_BINS = ((-1.0, -0.6), (-0.6, -0.4), (-0.4, -0.2), (-0.2, 0.0))  # [m] puck table x bins of the report
+SPEED_BINS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 10.0))  # [m/s] puck speed bins of the report
 DIR_BINS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0), (30.0, 181.0))  # [deg] |planned direction| bins of the report (direct shots near 0, banks wide)
 DEFEND_TARGET = 0.9   # [-] fraction of contacts
 PREPARE_TARGET = 0.8  # [-]
@@ -201,6 +203,8 @@ class Shot:
     mallet_speed_ratio: float   # [-] realised / planned mallet speed at contact, NaN if planned ~0
     time_error: float           # [s] realised - planned contact time
     planned_dir_deg: float = math.nan  # [deg] planned post-contact puck direction (0: straight at their goal)
+    puck_x: float = math.nan    # [m] table x of the puck at the contact
+    puck_speed: float = math.nan  # [m/s] puck speed just before the contact
 
 
 @dataclass(frozen=True)
@@ -246,6 +250,8 @@ class _PendingShot:
     planned_mallet_speed: float
     mallet_speed: float
     t_plan: float
+    puck_x: float = math.nan
+    puck_speed: float = math.nan
     realised_dir: float | None = None
     speed_at_line: float | None = None
     last: Sample | None = None
@@ -260,7 +266,8 @@ class _PendingShot:
                     goal=bool(goal), speed_at_line=float(speed), reached_line=reached,
                     dir_error_deg=err, mallet_speed_ratio=float(ratio), time_error=self.t - self.t_plan,
                     planned_dir_deg=(math.degrees(self.planned_dir) if self.planned_dir is not None
-                                     else math.nan))
+                                     else math.nan),
+                    puck_x=self.puck_x, puck_speed=self.puck_speed)
 
 
 class HitRecorder:
@@ -295,6 +302,7 @@ class HitRecorder:
                     planned_dir=math.atan2(pv[1], pv[0]) if np.linalg.norm(pv) > 1e-6 else None,
                     planned_mallet_speed=float(np.linalg.norm(plan.mallet_vel)),
                     mallet_speed=float(np.linalg.norm(prev.mallet_vel)), t_plan=float(plan.t_contact),
+                    puck_x=float(prev.puck_xy[0]), puck_speed=float(np.linalg.norm(prev.puck_vel)),
                     last=s)
             else:
                 self.other_contacts += 1
@@ -664,6 +672,18 @@ def _hit_rows(records: list[EpisodeRecord], wall: float) -> list[Row]:
         sel = [s for s in shots if lo <= abs(s.planned_dir_deg) < hi]
         if sel:
             rows.append((f"  planned direction |a| in [{lo:g}, {hi:g}) deg: n {len(sel)}",
+                         f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
+                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
+    for lo, hi in X_BINS:
+        sel = [s for s in shots if lo <= s.puck_x < hi]
+        if sel:
+            rows.append((f"  puck table x at the contact in [{lo:g}, {hi:g}): n {len(sel)}",
+                         f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
+                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
+    for lo, hi in SPEED_BINS:
+        sel = [s for s in shots if lo <= s.puck_speed < hi]
+        if sel:
+            rows.append((f"  puck speed before the contact in [{lo:g}, {hi:g}) m/s: n {len(sel)}",
                          f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
                          f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
     err = [abs(s.dir_error_deg) for s in shots]

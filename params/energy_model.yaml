@@ -1,17 +1,17 @@
 # Provenance of energy_model.pt (shooting energy model, airli_ros.core.energy_model).
-# Reproduce: python -m airli_ros.core.shooting train --data runs/shooting_dataset.npz --seed 0 --out params/energy_model.pt
+# Reproduce: python -m airli_ros.core.shooting train --data runs/shooting_dataset.npz --seed 0 --out params/energy_model.pt --no-progress
 command: python -m airli_ros.core.shooting train --data runs/shooting_dataset.npz
-  --seed 0 --out params/energy_model.pt
+  --seed 0 --out params/energy_model.pt --no-progress
 seed: 0
 dataset_size: 2000
 dataset_seed: 0
-dataset_seconds: 666.7
-train_seconds: 233.3
-puck_model: physics
+dataset_seconds: 259.3
+train_seconds: 198.7
+puck_model: learned
 speed_source: map
-final_train_loss: 2.1264
-final_val_loss: 2.0108
-final_val_median_abs_err_deg: 0.531
+final_train_loss: 2.6527
+final_val_loss: 2.5769
+final_val_median_abs_err_deg: 1.115
 energy_model:
   hidden:
   - 64

@@ -23,6 +23,14 @@ cost:
                           #     half width - the model's mouth clearance); smooths J(a) for the distillation
   rollout_max_substep: 0.08  # [s] sub-step of the offline solver's own puck model (exact flow; saves time)
   mallet_margin: 0.0      # [m] kept inside the EE box at the contact
+  # Execution noise: what our stack realises around a planned contact, measured in the sim
+  # by bench/contact_sim.py (500 shots, session 4: realised / planned mallet speed 0.86
+  # median, p10 0.61, p90 0.93; post-contact direction off by 1.2 deg median, 13-16 deg
+  # p90, part of it from the slow mallet). Each Monte-Carlo draw realises its own angle
+  # and speed; 0 / 1 / 0 is a perfect executor.
+  exec_angle_sigma: 0.06  # [rad] std of the realised contact angle around the planned one
+  exec_speed_scale: 0.86  # [-] mean realised / planned mallet speed
+  exec_speed_sigma: 0.12  # [-] relative std of that ratio
 
 dataset:
   x_min: 0.70             # [m] puck x at the contact (hit region)
@@ -32,7 +40,7 @@ dataset:
   states_per_task: 8      # [-] states per worker task
 
 speed_source: map         # map (params/speed_map.npz, airli_ros.core.speed_map) | analytic (AnalyticSpeedBound below)
-puck_model: physics       # physics (params/puck_physics.yaml) | learned (params/puck_dynamics.yaml)
+puck_model: learned       # physics (params/puck_physics.yaml) | learned (params/puck_dynamics.yaml)
 
 speed_bound:              # analytic stand-in for the speed map
   max_speed: 2.0          # [m/s] mallet speed well inside the reach

@@ -1,10 +1,10 @@
 # Shooting dataset metadata (airli_ros.core.shooting.generate_dataset).
-# Reproduce: python -m airli_ros.core.shooting generate --n 2000 --seed 0 --workers 1 --out runs/shooting_dataset.npz --meta-out params/shooting_dataset_meta.yaml
+# Reproduce: python -m airli_ros.core.shooting generate --n 2000 --seed 0 --workers 2 --out runs/shooting_dataset.npz --meta-out params/shooting_dataset_meta.yaml --no-progress
 n: 2000
 seed: 0
-workers: 1
-seconds: 666.7
-puck_model: physics
+workers: 2
+seconds: 259.3
+puck_model: learned
 speed_source: map
 cost:
   w_p: 1.0
@@ -25,13 +25,16 @@ cost:
   goal_softness: 0.01
   rollout_max_substep: 0.08
   mallet_margin: 0.0
+  exec_angle_sigma: 0.06
+  exec_speed_scale: 0.86
+  exec_speed_sigma: 0.12
 dataset:
   x_min: 0.7
   x_max: 1.4
   y_abs_max: 0.42
   speed_max: 0.8
   states_per_task: 8
-command: python -m airli_ros.core.shooting generate --n 2000 --seed 0 --workers 1
-  --out runs/shooting_dataset.npz --meta-out params/shooting_dataset_meta.yaml
-p_star_mean: 0.7754
-cost_star_mean: -1.0378
+command: python -m airli_ros.core.shooting generate --n 2000 --seed 0 --workers 2
+  --out runs/shooting_dataset.npz --meta-out params/shooting_dataset_meta.yaml --no-progress
+p_star_mean: 0.7284
+cost_star_mean: -0.9189

@@ -35,6 +35,7 @@ from airli_ros.core.shooting import (
     goal_line_crossing,
     load_shooting_params,
     make_puck_model,
+    make_speed_bound,
     mallet_contact_batch,
     shot_cost,
     solve_shot,
@@ -45,6 +46,8 @@ TABLE = load_table()
 ROBOT = load_robot()
 BOX = MalletBox.from_facts(TABLE, ROBOT)
 PARAMS = load_shooting_params()
+# a perfect executor: the geometry tests are about the cost, not about our stack's aim
+PERFECT = replace(PARAMS.cost, exec_angle_sigma=0.0, exec_speed_scale=1.0, exec_speed_sigma=0.0)
 X_END = TABLE.base_offset_x + TABLE.x_rim - TABLE.puck_radius  # end-rim contact line, base frame
 NOISELESS = PhysicsParams(
     free_pos_noise=0.0, free_vel_noise=0.0, free_vel_noise_speed=0.0, wall_pos_noise=0.0,
@@ -111,7 +114,7 @@ def test_vectorised_cost_equals_one_angle_at_a_time(quiet_model) -> None:  # typ
 
 def test_noisy_centre_shot_aims_at_the_goal(noisy_model) -> None:  # type: ignore[no-untyped-def]
     sol = solve_shot(np.array([1.0, 0.0, 0.0, 0.0]), noisy_model, AnalyticSpeedBound(PARAMS.speed_bound),
-                     PARAMS.cost, table=TABLE, box=BOX)
+                     PERFECT, table=TABLE, box=BOX)
     assert abs(math.degrees(sol.a_star)) < 3.0
     assert 0.5 < sol.p_goal <= 1.0
     assert sol.cost < -(PARAMS.cost.w_p * 0.5)
@@ -123,7 +126,7 @@ def test_bank_shot_when_the_mallet_cannot_take_the_direct_line(noisy_model, quie
     beyond the EE |y| bound, so only the bank off that rim can score."""
     s = np.array([1.0, side * 0.46, 0.0, 0.0])
     sb = AnalyticSpeedBound(PARAMS.speed_bound)
-    sol = solve_shot(s, noisy_model, sb, PARAMS.cost, table=TABLE, box=BOX)
+    sol = solve_shot(s, noisy_model, sb, PERFECT, table=TABLE, box=BOX)
     curve = sol.curve
     toward_centre = curve.feasible & (side * curve.angles < 0.0)
     assert toward_centre.any() and curve.p_goal[toward_centre].max() < 0.2
@@ -138,6 +141,20 @@ def test_bank_shot_when_the_mallet_cannot_take_the_direct_line(noisy_model, quie
     k_goal = int(np.argmax(traj[0, :, 0] >= X_END))
     assert k_goal > 0 and abs(traj[0, k_goal, 1]) < TABLE.goal_half_width
     assert np.any(modes[0, 1:k_goal + 1] == 1)  # a wall contact before the end
+
+
+def test_execution_noise_trades_a_bank_for_a_direct_shot(noisy_model) -> None:  # type: ignore[no-untyped-def]
+    """For a perfect executor the best shot from (0.9, -0.3) is a bank off the side rim;
+    with the stack's measured aim and speed errors (params/shooting.yaml) the direct
+    shot scores more often, at a lower P(goal) than the perfect bank promised."""
+    s = np.array([0.9, -0.3, 0.2, 0.0])
+    sb = make_speed_bound(PARAMS)  # the max-speed map: the direct line is slow from here
+    perfect = solve_shot(s, noisy_model, sb, PERFECT, table=TABLE, box=BOX)
+    real = solve_shot(s, noisy_model, sb, PARAMS.cost, table=TABLE, box=BOX)
+    assert PARAMS.cost.exec_angle_sigma > 0.0 and PARAMS.cost.exec_speed_scale < 1.0
+    assert abs(math.degrees(perfect.a_star)) > 25.0
+    assert abs(math.degrees(real.a_star)) < 20.0
+    assert real.p_goal < perfect.p_goal - 0.1
 
 
 def test_infeasible_angles_cost_the_most(noisy_model) -> None:  # type: ignore[no-untyped-def]

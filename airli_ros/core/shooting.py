@@ -174,6 +174,14 @@ class CostParams:
     rollout_max_substep: float = param(0.02, unit="s", lo=1e-4, hi=0.1,
                                        doc="sub-step of the offline solver's own puck model")
     mallet_margin: float = param(0.0, unit="m", lo=0.0, hi=0.2, doc="kept inside the EE box at contact")
+    exec_angle_sigma: float = param(
+        0.0, unit="rad", lo=0.0, hi=1.0,
+        doc="execution: std of the contact angle the stack realises around the planned one")
+    exec_speed_scale: float = param(
+        1.0, unit="-", lo=0.1, hi=2.0,
+        doc="execution: mean realised / planned mallet speed at the contact")
+    exec_speed_sigma: float = param(
+        0.0, unit="-", lo=0.0, hi=1.0, doc="execution: relative std of that speed ratio")
 
     def validate(self) -> None:
         if self.angle_max <= self.angle_min:
@@ -331,6 +339,18 @@ def _balanced_normals(k: int, rng: np.random.Generator) -> np.ndarray:
     """
     base = rng.standard_normal((max(1, math.ceil(k / 4)), 4))
     group = np.stack([base, -base, base * _MIRROR_Y, -base * _MIRROR_Y], axis=1).reshape(-1, 4)
+    return group[:k]
+
+
+_MIRROR_EXEC = np.array([-1.0, 1.0])  # (angle, speed) noise under the y-mirror
+
+
+def _balanced_exec_normals(k: int, rng: np.random.Generator) -> np.ndarray:
+    """(k, 2) standard normals of the execution noise (angle, speed), grouped as
+    :func:`_balanced_normals` (the angle's sign flips under the y-mirror)."""
+    base = rng.standard_normal((max(1, math.ceil(k / 4)), 2))
+    group = np.stack([base, -base, base * _MIRROR_EXEC, -base * _MIRROR_EXEC],
+                     axis=1).reshape(-1, 2)
     return group[:k]
 
 
@@ -536,6 +556,9 @@ def shot_cost(
     The same standard-normal draws perturb the contact outcome of every angle (common
     random numbers), so the curve is smooth in ``a`` up to the process noise; the draws
     come in antithetic and y-mirrored groups of four (:func:`_balanced_normals`).
+    With execution noise (``exec_*``) each draw also realises its own contact angle and
+    mallet speed around the planned ones (what our stack does in the sim), and the
+    mallet mode is applied to that contact.
 
     Args:
         puck_state: (4,) puck (x, y, vx, vy) at the contact, base frame.
@@ -563,9 +586,22 @@ def shot_cost(
     vx_goal = np.zeros(m)
     idx = np.flatnonzero(feasible)
     if idx.size:
-        mean, cov, _ = mallet_contact_batch(model, np.repeat(s[None], idx.size, 0),
-                                            np.concatenate([pos[idx], vel[idx]], axis=1))
-        samples = mean[:, None, :] + np.einsum("gij,kj->gki", _psd_sqrt(cov), z)
+        execution = (params.exec_angle_sigma > 0.0 or params.exec_speed_sigma > 0.0
+                     or params.exec_speed_scale != 1.0)
+        if execution:
+            ze = _balanced_exec_normals(k, rng)
+            a_draw = a[idx][:, None] + params.exec_angle_sigma * ze[None, :, 0]  # (g, k)
+            pos_d, vel_d = contact_mallet_state(s[:2], a_draw.reshape(-1), speed_map, table)
+            scale = params.exec_speed_scale * np.maximum(1.0 + params.exec_speed_sigma * ze[:, 1], 0.0)
+            vel_d = vel_d * np.tile(scale, idx.size)[:, None]
+            mean, cov, _ = mallet_contact_batch(model, np.repeat(s[None], idx.size * k, 0),
+                                                np.concatenate([pos_d, vel_d], axis=1))
+            noise = np.einsum("nij,nj->ni", _psd_sqrt(cov), np.tile(z, (idx.size, 1)))
+            samples = (mean + noise).reshape(idx.size, k, 4)
+        else:
+            mean, cov, _ = mallet_contact_batch(model, np.repeat(s[None], idx.size, 0),
+                                                np.concatenate([pos[idx], vel[idx]], axis=1))
+            samples = mean[:, None, :] + np.einsum("gij,kj->gki", _psd_sqrt(cov), z)
         x_line = table.base_offset_x + table.x_rim
         reached, goal, y, vx = goal_line_crossing(
             model, samples.reshape(-1, 4), rng, x_end=x_line - table.puck_radius, x_line=x_line,
