@@ -85,7 +85,7 @@ def test_analytic_speed_bound_shape() -> None:
 def test_straight_slow_noiseless_shot_is_certain_and_matches_the_slide(quiet_model) -> None:  # type: ignore[no-untyped-def]
     """Puck at rest on the centre line, mallet 1 m/s: a* = 0, P = 1, vx from the exponential slide."""
     v_m = 1.0
-    cost = replace(PARAMS.cost, angle_min=-0.3, angle_max=0.3, grid_size=13, refine_size=9, mc_samples=4)
+    cost = replace(PERFECT, angle_min=-0.3, angle_max=0.3, grid_size=13, refine_size=9, mc_samples=4)
     s = np.array([1.0, 0.0, 0.0, 0.0])
     sol = solve_shot(s, quiet_model, _speed(v_m), cost, table=TABLE, box=BOX)
     e_m = load_physics_params().mallet_restitution
