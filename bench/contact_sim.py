@@ -92,9 +92,11 @@ PREPARE_EVAL = 1.5    # [s] prepare outcome judged this long after the contact
 N_BINS = 10           # [-] calibration bins (deciles of the predictions)
 MIN_BIN = 10          # [-] bins with fewer shots are shown but not judged
 CALIB_TOL = 0.1       # [-] |mean predicted - realised rate| target
-X_BINS = ((-1.0, -0.6), (-0.6, -0.4), (-0.4, -0.2), (-0.2, 0.0))  # [m] puck table x bins of the report
-SPEED_BINS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 10.0))  # [m/s] puck speed bins of the report
-DIR_BINS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0), (30.0, 181.0))  # [deg] |planned direction| bins of the report (direct shots near 0, banks wide)
+# goal rates of the report by bin: puck table x [m], puck speed [m/s], |planned
+# direction| [deg] (direct shots near 0, banks wide)
+X_BINS = ((-1.0, -0.6), (-0.6, -0.4), (-0.4, -0.2), (-0.2, 0.0))
+SPEED_BINS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 10.0))
+DIR_BINS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0), (30.0, 181.0))
 DEFEND_TARGET = 0.9   # [-] fraction of contacts
 PREPARE_TARGET = 0.8  # [-]
 MAX_PERIODS = 2000    # [-] safety stop of an episode (the referee ends one at 500)
@@ -202,7 +204,7 @@ class Shot:
     dir_error_deg: float        # [deg] realised - planned post-contact direction (wrapped), NaN if unknown
     mallet_speed_ratio: float   # [-] realised / planned mallet speed at contact, NaN if planned ~0
     time_error: float           # [s] realised - planned contact time
-    planned_dir_deg: float = math.nan  # [deg] planned post-contact puck direction (0: straight at their goal)
+    planned_dir_deg: float = math.nan  # [deg] planned post-contact direction (0: at their goal)
     puck_x: float = math.nan    # [m] table x of the puck at the contact
     puck_speed: float = math.nan  # [m/s] puck speed just before the contact
 
@@ -632,6 +634,19 @@ def _pct(a: Sequence[float], q: float) -> float:
 Row = tuple[str, str, str, "bool | None"]
 
 
+def _rate_by_bin(shots: list[Shot], bins: tuple[tuple[float, float], ...],
+                 key: Callable[[Shot], float], what: str, unit: str) -> list[Row]:
+    """Predicted and realised goal rate of the shots whose ``key`` falls in each bin."""
+    rows: list[Row] = []
+    for lo, hi in bins:
+        sel = [s for s in shots if lo <= key(s) < hi]
+        if sel:
+            rows.append((f"  {what} in [{lo:g}, {hi:g}){' ' + unit if unit else ''}: n {len(sel)}",
+                         f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
+                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
+    return rows
+
+
 def _hit_rows(records: list[EpisodeRecord], wall: float) -> list[Row]:
     shots = [s for r in records for s in r.shots]
     rows: list[Row] = []
@@ -668,24 +683,11 @@ def _hit_rows(records: list[EpisodeRecord], wall: float) -> list[Row]:
     rows.append(("  shots that never reached the line (short)",
                  f"{sum(not s.reached_line for s in shots)} (last speed median "
                  f"{_pct([s.speed_at_line for s in shots if not s.reached_line], 50):.2f} m/s)", "", None))
-    for lo, hi in DIR_BINS:
-        sel = [s for s in shots if lo <= abs(s.planned_dir_deg) < hi]
-        if sel:
-            rows.append((f"  planned direction |a| in [{lo:g}, {hi:g}) deg: n {len(sel)}",
-                         f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
-                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
-    for lo, hi in X_BINS:
-        sel = [s for s in shots if lo <= s.puck_x < hi]
-        if sel:
-            rows.append((f"  puck table x at the contact in [{lo:g}, {hi:g}): n {len(sel)}",
-                         f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
-                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
-    for lo, hi in SPEED_BINS:
-        sel = [s for s in shots if lo <= s.puck_speed < hi]
-        if sel:
-            rows.append((f"  puck speed before the contact in [{lo:g}, {hi:g}) m/s: n {len(sel)}",
-                         f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
-                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
+    rows += _rate_by_bin(shots, DIR_BINS, lambda s: abs(s.planned_dir_deg),
+                         "planned direction |a|", "deg")
+    rows += _rate_by_bin(shots, X_BINS, lambda s: s.puck_x, "puck table x at the contact", "")
+    rows += _rate_by_bin(shots, SPEED_BINS, lambda s: s.puck_speed,
+                         "puck speed before the contact", "m/s")
     err = [abs(s.dir_error_deg) for s in shots]
     rows.append(("direction error |realised - planned| median / p90",
                  f"{_pct(err, 50):.1f} / {_pct(err, 90):.1f} deg", "(explains)", None))

@@ -36,7 +36,6 @@ import dataclasses
 import math
 import os
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -726,9 +726,9 @@ class PiecewiseLinearPuckModel:
         acceleration term and a margin. A puck moving away from a rim or the mallet
         stays quiet however close it is.
         """
-        f = self._field(s)
         v = s[:, 2:]
-        curve = h * h * np.linalg.norm(f[:, 2:], axis=1) * _REACH_MARGIN + _REACH_ABS
+        acc = np.linalg.norm(self._field(s)[:, 2:], axis=1)
+        curve = h * h * acc * _REACH_MARGIN + _REACH_ABS
         gap = s[:, :2] @ self._normals.T - self._offsets
         approach = np.minimum(v @ self._normals.T, 0.0) * (h * _REACH_MARGIN)
         in_goal = np.abs(s[:, 0] - self.centre_base[0]) > self._x_out
@@ -739,12 +739,12 @@ class PiecewiseLinearPuckModel:
             du = np.einsum("ni,ni->n", d, u)
             uu = np.einsum("ni,ni->n", u, u)
             t_min = np.clip(-du / np.maximum(uu, 1e-300), 0.0, h)
-            closest = np.sqrt(np.maximum(np.einsum("ni,ni->n", d, d) + t_min * (2.0 * du + t_min * uu), 0.0))
+            dd = np.einsum("ni,ni->n", d, d)
+            closest = np.sqrt(np.maximum(dd + t_min * (2.0 * du + t_min * uu), 0.0))
             margin = curve + (_REACH_MARGIN - 1.0) * h * np.sqrt(uu)
             quiet &= ~live | (closest - self._contact_dist > margin)
         if line_x is not None:
-            speed = np.linalg.norm(v, axis=1)
-            reach = h * (speed + h * np.linalg.norm(f[:, 2:], axis=1)) * _REACH_MARGIN + _REACH_ABS
+            reach = h * (np.linalg.norm(v, axis=1) + h * acc) * _REACH_MARGIN + _REACH_ABS
             quiet &= crossed | (np.abs(s[:, 0] - line_x) > reach)
         return quiet
 

@@ -102,7 +102,7 @@ class EstimatorConfig:
         doc="white-acceleration noise the filter adds to the model's free-flight noise")
     contact_window: float = param(
         0.03, unit="s", lo=0.0, hi=1.0,
-        doc="after a predicted contact, gated samples inflate the covariance for this long")
+        doc="after a predicted contact, improbable samples inflate the velocity covariance")
     contact_velocity_sigma_max: float = param(
         0.5, unit="m/s", lo=0.0, hi=10.0,
         doc="largest extra velocity std a sample after a contact may ask for")
@@ -193,7 +193,7 @@ def _sym_pd(p: np.ndarray, floor: float) -> np.ndarray:
     """Symmetrise and lift eigenvalues below ``floor``."""
     p = 0.5 * (p + p.T)
     try:
-        np.linalg.cholesky(p - floor * (_EYE4 if p.shape[0] == 4 else np.eye(p.shape[0])))
+        np.linalg.cholesky(p - floor * np.eye(p.shape[0]))
         return p
     except np.linalg.LinAlgError:
         w, v = np.linalg.eigh(p)

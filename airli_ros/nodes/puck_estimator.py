@@ -46,9 +46,9 @@ import signal
 import sys
 import threading
 import time
-from multiprocessing.connection import Connection
 from collections.abc import Sequence
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from scipy.special import ndtr
 from sensor_msgs.msg import JointState
 from tf2_msgs.msg import TFMessage
 
@@ -229,17 +230,13 @@ class _Rollout:
         y = float(state[1]) - self.goal_y
         if sd <= 0.0:
             return float(abs(y) <= self.goal_half)
-        cdf = lambda u: 0.5 * math.erfc(-u / math.sqrt(2.0))  # noqa: E731
-        return cdf((self.goal_half - y) / sd) - cdf((-self.goal_half - y) / sd)
+        return float(ndtr((self.goal_half - y) / sd) - ndtr((-self.goal_half - y) / sd))
 
 
 def _rollout_server(conn: Connection, rollout: _Rollout, seed: int) -> None:
     """Child process: answer each posterior sent on ``conn`` with its rollout, until
     ``None`` or the parent's end of the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    import os
-
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     rng = np.random.default_rng(seed)
     conn.send("ready")
     while True:
