@@ -446,8 +446,7 @@ def run_episode(sim: Any, player: Any, task: str, seed: int, table: TableGeometr
         table: table facts.
         region: the hit region (prepare; default from params).
     """
-    from airli_ros.jobs.players import player_obs
-    from sim_bridge.sim import JointCommand
+    from airli_ros.jobs.players import player_obs, sim_command
 
     if task == "hit":
         rec: Any = HitRecorder(table, seed)
@@ -467,7 +466,7 @@ def run_episode(sim: Any, player: Any, task: str, seed: int, table: TableGeometr
         q, dq = player.command(po)
         sim.referee.record_compute_time(ROBOT, time.perf_counter() - c0)
         plan = player.last.plan if player.last is not None else None
-        sim.set_command(ROBOT, JointCommand(q=q, dq=dq, t_target=obs.t + sim.agent_dt))
+        sim.set_command(ROBOT, sim_command(player, obs.t, q, dq, sim.agent_dt))
         left = n_phys
         while left > 0:
             n = min(SAMPLE_STEPS, left)

@@ -5,10 +5,12 @@ In the realtime graph the joint command reaches the robot milliseconds after its
 the joint state the QP planned from is milliseconds old, and the 50 Hz tick itself wanders.
 This bench reproduces that in process, deterministically: the physics is stepped 1 ms at a
 time; each tick is taken ``tick`` ms after its slot, from the joint state observed ``js`` ms
-before the tick, and its command (stamped with the tick; the point due 20 ms after the
-stamp, as the bridge reads it) is handed to the controller ``cmd`` ms later. Delays are
-uniform in the ranges of each row, drawn from the episode's seed. With ``continuation`` the
-command carries the joint QP node's second point (``core.joint_qp.continuation``).
+before the tick, and its command (stamped as the joint QP node stamps it, at the tick plus
+the QP's ``lead``; the point due 20 ms after the stamp, as the bridge reads it) is handed
+to the controller ``cmd`` ms later. Delays are uniform in the ranges of each row, drawn
+from the episode's seed. With ``continuation`` the command carries the joint QP node's
+second point (``core.joint_qp.continuation``). ``--lead 0`` plans each command from the
+tick instead (the controller then joins a late command's path with a jump).
 
 Reported per row: episodes, task successes, referee steps (20 ms) that broke each limit, the
 largest observed joint speed over its limit. Target (issue 8): no limit broken in any row.
@@ -62,12 +64,20 @@ ROWS = (
 )
 
 
-def run_episode(sim: AirHockeySim, task: str, seed: int, timing: Timing) -> dict[str, float]:
-    """One episode under ``timing``; the referee's violation counts, success, worst speed."""
+def run_episode(sim: AirHockeySim, task: str, seed: int, timing: Timing,
+                lead: float | None = None) -> dict[str, float]:
+    """One episode under ``timing``; the referee's violation counts, success, worst speed.
+
+    ``lead`` [s] replaces the joint QP's ``lead`` (None: params/control.yaml's).
+    """
     table = load_table()
     rng = np.random.default_rng(seed)
     obs = sim.reset(task, seed)
     player = AgentPlayer.default(seed=seed, task=task)
+    if lead is not None:
+        qp = player.agent.s.qp
+        qp.config = replace(qp.config, lead=lead)
+    lead = player.command_lead
     player.reset(player_obs(obs, "iiwa_1", table))
     q_lim = sim.robot.limit_fraction * sim.robot.q_max
     dq_lim = sim.robot.limit_fraction * sim.robot.dq_max
@@ -94,9 +104,9 @@ def run_episode(sim: AirHockeySim, task: str, seed: int, timing: Timing) -> dict
         q, dq = player.command(replace(player_obs(seen, "iiwa_1", table), t=t))
         after = continuation(q, dq, dq_prev, DT, q_lim, dq_lim) if timing.continuation else None
         dq_prev = dq
-        cmd = JointCommand(q=q, dq=dq, t_target=t + DT, t_start=t,
+        cmd = JointCommand(q=q, dq=dq, t_target=t + lead + DT, t_start=t + lead,
                            next_q=after[0] if after else None,
-                           next_dq=after[1] if after else None, next_t_target=t + 2 * DT)
+                           next_dq=after[1] if after else None, next_t_target=t + lead + 2 * DT)
         delay = rng.uniform(*timing.cmd)
         if delay <= 0.0:
             sim.set_command("iiwa_1", cmd)
@@ -116,11 +126,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--task", default="hit", choices=("hit", "defend", "prepare"))
     parser.add_argument("--episodes", type=int, default=5, help="episodes per row (default 5)")
     parser.add_argument("--quick", action="store_true", help="2 episodes per row")
+    parser.add_argument("--lead", type=float, default=None,
+                        help="[s] the joint QP's command lead (default: params/control.yaml)")
     args = parser.parse_args(argv)
     n = 2 if args.quick else args.episodes
     sim = AirHockeySim()
+    lead = "control.yaml" if args.lead is None else f"{args.lead * 1e3:.0f} ms"
     print(f"limits under realtime timing: {args.task}, {n} episodes a row, "
-          f"seeds {SEED0}..{SEED0 + n - 1}; referee steps (20 ms) that broke each limit")
+          f"seeds {SEED0}..{SEED0 + n - 1}, command lead {lead}; "
+          "referee steps (20 ms) that broke each limit")
     print(f"{'timing':44s} {'success':>7s} " + " ".join(f"{k:>14s}" for k in KINDS)
           + f" {'max |dq|/lim':>12s}")
     met = 0
@@ -128,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         totals: collections.Counter = collections.Counter()
         worst = 0.0
         for e in range(n):
-            res = run_episode(sim, args.task, SEED0 + e, row)
+            res = run_episode(sim, args.task, SEED0 + e, row, args.lead)
             worst = max(worst, res.pop("worst"))
             totals.update(res)
         met += sum(int(totals[kind]) for kind in KINDS) == 0

@@ -8,3 +8,5 @@ planner_max_substep: 0.08 # [s] sub-step of the contact planners' own puck model
 shoot_in_defend: false    # defend task: make SHOOT plans (a shot sends the puck out of our half: task failed)
 shoot_in_prepare: false   # prepare task: make SHOOT plans (same)
 prepare_in_defend: true   # defend task: make PREPARE plans (false: once the puck is stopped it is left alone)
+prepare_for_shoot: true  # prepare task: a SHOOT mode that may not shoot plans PREPARE (the planner leaves a puck
+                         #   coming to rest in the task's box alone; false: it goes home)

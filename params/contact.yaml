@@ -12,7 +12,8 @@ common:
                             #     move to the contact state with this acceleration (0: position test only)
   reach_time_fraction: 0.8  # [-] ... within this fraction of the time left
   commit_min: 0.04          # [s] the previous contact time is kept while at least this far ahead
-  mallet_margin: 0.005      # [m] kept inside the mallet box (rims minus radius, EE bounds)
+  mallet_margin: 0.01       # [m] kept inside the mallet box (rims minus radius, EE bounds); at least the
+                            #     mallet MPC's bound_margin (control.yaml), which refuses a contact outside its own box
   lock_time: 0.12           # [s] a valid plan whose contact is closer than this is held unchanged ...
   lock_tolerance: 0.02      # [m] ... while the puck still arrives within this of the planned point ...
   follow_through: 0.04      # [s] ... and for this long after the contact time
@@ -71,9 +72,31 @@ prepare:
   n_angles: 24              # [-] contact angles over the full circle
   n_local: 9                # [-] extra angles around the target direction ...
   local_spread: 0.6         # [rad] ... within +- this
-  n_speeds: 8               # [-] mallet speeds along the normal in (0, mallet_speed_max]
+  n_speeds: 8               # [-] mallet speeds along the normal, geometric from mallet_speed_min to mallet_speed_max
+  mallet_speed_min: 0.06    # [m/s]
   mallet_speed_max: 1.5     # [m/s]
   w_var: 1.0                # [-] weight of the post-contact velocity variance
+  w_vel: 0.1                # [s^2/m^2] weight of the squared error against the heuristic target velocity above
+  hold_x_min: 0.73          # [m] a puck sliding to rest inside this box is left alone (the task's success box,
+  hold_x_max: 1.29          # [m]     table x in (-0.8, -0.2], |y| < 0.391, less 2 cm) ...
+  hold_y_abs_max: 0.37      # [m]
+  aim_x_min: 0.80           # [m] ... and the box a push aims the rest position into
+  aim_x_max: 1.22           # [m]
+  aim_y_abs_max: 0.30       # [m]
+  w_rest: 50.0              # [1/m^2] weight of the rest's squared distance outside the aim box
+  w_target: 1.0             # [1/m^2] weight of the rest's squared distance to (target_x, target_y)
+  w_fail: 10.0              # [-] cost of a slide into a goal, past the centre line or back into the stopped mallet
+  rest_speed_scales: [0.75, 1.0, 1.25]  # [-] the rest cost is averaged over these post-contact speed factors
+  max_bounces: 3            # [-] rim bounces followed in the slide to rest
+  approach_cos_min: 0.2     # [-] straight approach to the contact point vs the contact normal, cosine at least
+                            #     (below: the mallet would run through the puck on its way)
+  mallet_x_max: 1.43        # [m] contact mallet x at most (the mallet MPC's reach: control.yaml mpc.x_max less
+                            #     its bound_margin)
+  stage_gain: 0.3           # [-] a contact behind the puck (straight approach blocked) this much cheaper than the best
+                            #     clear one: the mallet first walks around the puck to it (moves without contact)
+  stage_clearance: 0.05     # [m] walking around: kept this far outside the contact circle
+  stage_step: 1.2           # [rad] walking around: angle gained per plan, at most
+  stage_speed: 0.8          # [m/s] walking around: mean mallet speed
   path_dt: 0.04             # [s] puck path prediction step of this planner
 
 opponent:                   # the opponent's mallet (mocap OpponentMallet): shots aim past it

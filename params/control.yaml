@@ -2,7 +2,8 @@
 # centre = universal-joint xy. Loaded by airli_ros/core/{vpsto,joint_qp,speed_map}.py.
 
 mpc:
-  dt: 0.02                  # [s] control period; the reference is for t + dt
+  dt: 0.02                  # [s] control period; the reference is for t + lead + dt
+  lead: 0.02                # [s] plans start this long after the tick, where the arm's command in flight ends (= joint_qp.lead)
   n_via: 3                  # [-] via-points per candidate spline
   n_eval: 20                # [-] evaluation points per candidate (bounds, speed, acceleration checks)
   n_candidates: 600         # [-] candidates per tick (braking, nominal and shifted previous best included)
@@ -50,6 +51,7 @@ mpc:
 joint_qp:
   dt: 0.02                  # [s] step to the commanded state (t + 20 ms)
   theta: 0.5                # [-] weight of the commanded velocity in the step's mean velocity
+  lead: 0.02                # [s] the step starts this long after the tick: each command (stamped t + lead) is planned from the end of the one in flight and queued behind it, so a command that arrives up to a period late joins the arm's path without a jump (0: the command starts at the tick)
   w_pos_xy: 1.0             # [-] mallet xy position tracking (residual in m/s)
   w_vel_xy: 0.3             # [-] mallet xy velocity tracking (residual in m/s)
   w_pos_z: 1.0              # [-] EE height hold (residual in m/s)

@@ -39,9 +39,13 @@ Clock modes (``clock_mode``):
 Commands. A JointTrajectory's point is due ``time_from_start`` after the header stamp
 (a zero stamp: after its arrival), as with a joint trajectory controller: the low-level
 controller runs a cubic from its desired state to the point, reached no sooner than
-``min_horizon`` from now. A late command is therefore not stretched in time. A second
-point is the command's continuation: when the first is reached before a newer command
-has come, the arm goes on to it (otherwise it runs out to rest).
+``min_horizon`` from now. A late command is therefore not stretched in time. A command
+stamped ahead of the clock (up to ``command_max_lead_s``) starts at its stamp: the
+current segment runs on until then, as a joint trajectory controller queues a
+trajectory stamped in the future (the joint QP node stamps each command at the end of
+the one in flight). A second point is the command's continuation: when the first is
+reached before a newer command has come, the arm goes on to it (otherwise it runs out
+to rest).
 
 Bad commands (message level: empty points, wrong names or lengths, NaN/inf,
 negative or too long ``time_from_start``, stale / future / out-of-order stamps;
@@ -622,9 +626,10 @@ class BridgeNode(Node):
         if data.t != 0.0:
             # as a joint trajectory controller does: the point is due time_from_start after
             # the header stamp, so a command that comes late is not stretched (and two that
-            # come bunched together do not ask for twice the speed)
+            # come bunched together do not ask for twice the speed); one stamped ahead
+            # (late < 0) starts at its stamp
             late = self.ros_time_s() - data.t
-            if late > _ON_TIME_S:
+            if abs(late) > _ON_TIME_S:
                 t_target -= late
                 t_start = self.sim.t - late
         cmd = JointCommand(q=data.q, dq=data.dq, t_target=t_target, t_start=t_start)

@@ -47,6 +47,7 @@ from sim_bridge.scene import ArmActuation, SceneIndex
 __all__ = ["ControllerConfig", "JointTrackingController"]
 
 N_ARM = 7
+_Point = tuple[np.ndarray, np.ndarray, float]  # (q, dq, time): a trajectory point
 # [s] float slack when comparing sim times (k * dt) with segment end times
 _TIME_EPS = 1e-9
 # coefficients (a0..a3) -> coefficients of the first / second time derivative
@@ -156,8 +157,9 @@ class JointTrackingController:
         # per robot, Python floats (cheaper than numpy scalars in the 1 kHz loop)
         self._t0 = [0.0] * n_rob
         self._t_end = [-math.inf] * n_rob  # -inf: holding
-        # the current command's continuation (q, dq, time), followed if no newer one comes
-        self._then: list[tuple[np.ndarray, np.ndarray, float] | None] = [None] * n_rob
+        # points (q, dq, time) to go on to, in order, when the segment ends: a queued
+        # command and its continuation, or the current command's continuation
+        self._then: list[list[_Point]] = [[] for _ in range(n_rob)]
         self._hermite_T = math.nan
         self._hermite = np.eye(4)
         self._next_switch = math.inf
@@ -207,7 +209,7 @@ class JointTrackingController:
         for i, q in enumerate(q_hold):
             self._set_hold(i, np.asarray(q, dtype=float))
         self._t0 = [float(t)] * self._n_robots
-        self._then = [None] * self._n_robots
+        self._then = [[] for _ in range(self._n_robots)]
         self._next_switch = math.inf
         self._dq_filt[:] = self._qvel
         self._n_block = 0
@@ -255,14 +257,25 @@ class JointTrackingController:
         target closer than ``min_horizon`` is given ``min_horizon``. ``then`` (q, dq,
         time) is the command's continuation: when the segment ends with no newer
         command, a cubic on to it follows (instead of the run-out to rest).
-        ``t_start`` (a command that came late: the time it was meant to start, before
-        ``t_now``) starts the cubic from the desired state then, when the current
-        segment already covered that time, so the arm continues on the path the
-        command planned instead of a compressed one.
+        ``t_start`` is the time the command was meant to start (its stamp):
+
+        * before ``t_now`` (it came late): the cubic starts from the desired state
+          then, when the current segment already covered that time, so the arm
+          continues on the path the command planned instead of a compressed one;
+        * after ``t_now`` (it came early, as a joint trajectory controller takes a
+          trajectory stamped in the future): the current segment runs on until
+          ``t_start`` (cut there if it lasts longer) and the cubic to (q, dq) starts
+          from its state then. A command planned one period ahead from the end of the
+          one in flight so joins the arm's path without a jump, however late within
+          that period it arrives.
         """
-        self._then[robot] = then
-        states = self._states                  # rows: q0, v0, q1, v1
         t_now = float(t_now)
+        point = (np.array(q, dtype=float), np.array(dq, dtype=float), float(t_target))
+        queue = [point] if then is None else [point, then]
+        if t_start is not None and self._queue(robot, queue, float(t_start), t_now):
+            return
+        self._then[robot] = queue[1:]
+        states = self._states                  # rows: q0, v0, q1, v1
         t0, T = self._segment_times(robot, t_target, t_now, t_start)
         self._desired_into(robot, t0, states[:2])
         states[2] = q
@@ -275,9 +288,45 @@ class JointTrackingController:
         self._load_rows(robot, np.dot(self._hermite, states, out=self._segment))
         self._update_next_switch()
 
+    def _queue_at(self, robot: int, t_start: float, t_now: float) -> tuple[int, np.ndarray] | None:
+        """Where a command meant to start at ``t_start`` (ahead of ``t_now``) joins the
+        path: (number of queued points kept, desired q then), or None when it cannot
+        wait (``t_start`` not ahead, or not on the path: it starts now).
+
+        Inside the current segment the segment is cut there (0 points kept); at a
+        queued point's time (a command already waiting for its own start, as in
+        lockstep, where the next tick comes exactly at the current segment's end) the
+        points up to it are kept.
+        """
+        self._run_out_until(t_now)
+        if not t_start > t_now + _TIME_EPS:
+            return None
+        if t_start <= self._t_end[robot] + _TIME_EPS:
+            out = np.empty((2, N_ARM))
+            self._desired_into(robot, t_start, out)
+            return 0, out[0]
+        for k, (q, _, t_k) in enumerate(self._then[robot]):
+            if abs(t_k - t_start) <= _TIME_EPS:
+                return k + 1, q
+        return None
+
+    def _queue(self, robot: int, points: list[_Point], t_start: float, t_now: float) -> bool:
+        """Queue ``points`` to start at ``t_start``; False when they cannot wait (start now)."""
+        at = self._queue_at(robot, t_start, t_now)
+        if at is None or points[0][2] < t_start + self.config.min_horizon:
+            return False
+        kept = at[0]
+        if kept == 0:
+            self._t_end[robot] = t_start
+            self._tab_end = self._tab_k0  # the tabulated run is out of date
+            self._update_next_switch()
+        self._then[robot] = self._then[robot][:kept] + points
+        return True
+
     def _segment_times(self, robot: int, t_target: float, t_now: float,
                        t_start: float | None) -> tuple[float, float]:
-        """(start, duration) [s] of the cubic that :meth:`set_target` would start now."""
+        """(start, duration) [s] of the cubic that :meth:`set_target` would start now
+        (for a command that does not wait for its start)."""
         self._run_out_until(t_now)
         t0 = t_now
         if (t_start is not None and t_start < t_now - _TIME_EPS
@@ -289,10 +338,15 @@ class JointTrackingController:
                     t_start: float | None = None) -> float:
         """The mean joint speed the cubic to ``q`` needs, over the velocity limit (max over
         joints): above 1 the point cannot be reached in time from where the arm is."""
-        t0, T = self._segment_times(robot, t_target, float(t_now), t_start)
-        out = np.empty((2, N_ARM))
-        self._desired_into(robot, t0, out)
-        return float(np.max(np.abs(np.asarray(q, dtype=float) - out[0]) / (T * self._dq_max)))
+        at = None if t_start is None else self._queue_at(robot, float(t_start), float(t_now))
+        if at is not None:  # it waits for its start: from the path's state then
+            q0, T = at[1], max(float(t_target) - float(t_start), self.config.min_horizon)
+        else:
+            t0, T = self._segment_times(robot, t_target, float(t_now), t_start)
+            out = np.empty((2, N_ARM))
+            self._desired_into(robot, t0, out)
+            q0 = out[0]
+        return float(np.max(np.abs(np.asarray(q, dtype=float) - q0) / (T * self._dq_max)))
 
     def home_duration(self, robot: int, q_home: np.ndarray, t_now: float) -> float:
         """[s] duration of a smooth move to ``q_home`` within the home speed fraction."""
@@ -347,10 +401,14 @@ class JointTrackingController:
             if not -math.inf < t_end < t - _TIME_EPS:
                 continue
             then = self._then[i]
-            if then is not None and then[2] > t_end + _TIME_EPS:
-                self.set_target(i, then[0], then[1], then[2], t_end)
+            while then and then[0][2] <= t_end + _TIME_EPS:
+                then.pop(0)
+            if then:
+                q1, v1, t1 = then.pop(0)
+                rest = then
+                self.set_target(i, q1, v1, t1, t_end)
+                self._then[i] = rest
                 continue
-            self._then[i] = None
             out = np.empty((2, N_ARM))
             self._desired_into(i, t_end, out)
             q1, v1 = out[0], out[1]

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from airli_ros.core.agent import AgentObs, AgentPlayer
+from airli_ros.core.agent import AgentObs, AgentPlayer, load_agent_config, task_mode
 from airli_ros.core.geometry import load_robot, load_table
 from airli_ros.core.modes import Mode
-from airli_ros.jobs.players import player_obs
-from sim_bridge.sim import AirHockeySim, JointCommand
+from airli_ros.jobs.players import player_obs, sim_command
+from sim_bridge.sim import AirHockeySim
 
 ROBOT = load_robot()
 TABLE = load_table()
@@ -33,7 +34,7 @@ def _play(player: AgentPlayer, sim: AirHockeySim, steps: int) -> tuple[list, lis
         q, dq = player.command(player_obs(obs, "iiwa_1", TABLE))
         cmds.append((q.copy(), dq.copy()))
         modes.append(player.last.decision.mode)
-        obs = sim.step({"iiwa_1": JointCommand(q=q, dq=dq, t_target=obs.t + sim.agent_dt)})
+        obs = sim.step({"iiwa_1": sim_command(player, obs.t, q, dq, sim.agent_dt)})
         vx_max = max(vx_max, float(obs.puck_vel_table[0]))
         if obs.status.state == "done":
             break
@@ -94,3 +95,19 @@ def test_eval_job_writes_a_consistent_report(tmp_path) -> None:
     report = (out / "report.md").read_text()
     assert f"| success_rate | {rate:.4g} |" in report
     assert (out / "defend_episodes.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("task, mode, planned", [
+    ("prepare", Mode.SHOOT, Mode.PREPARE),  # the selector's hit region is wider than the task's box
+    ("prepare", Mode.PREPARE, Mode.PREPARE),
+    ("defend", Mode.SHOOT, Mode.HOME),
+    ("defend", Mode.PREPARE, Mode.PREPARE),
+    ("hit", Mode.SHOOT, Mode.SHOOT),
+    (None, Mode.DEFEND, Mode.DEFEND),
+])
+def test_task_mode_table(task: str | None, mode: Mode, planned: Mode) -> None:
+    cfg = load_agent_config()
+    assert cfg.prepare_for_shoot and not cfg.shoot_in_prepare and not cfg.shoot_in_defend
+    assert task_mode(cfg, task, mode) == planned
+    # without prepare_for_shoot a SHOOT the prepare task may not make goes home, as in defend
+    assert task_mode(replace(cfg, prepare_for_shoot=False), "prepare", Mode.SHOOT) == Mode.HOME

@@ -62,7 +62,7 @@ from sim_bridge.bridge_node import (
     main,
     realtime_late_tick_stats,
 )
-from sim_bridge.sim import AirHockeySim
+from sim_bridge.sim import AirHockeySim, JointCommand
 
 pytestmark = pytest.mark.ros
 
@@ -330,6 +330,33 @@ def test_lockstep_is_deterministic_through_ros(ctx: Context, sim: AirHockeySim) 
     assert not np.array_equal(a[2], c[2])  # another seed, another puck start
     assert np.ptp(a[0][:, 0]) > 0.01  # the arm did follow the commands
     assert np.all(np.diff(clocks) == 20_000_000)  # one /clock per period
+
+
+def test_lockstep_command_stamped_ahead_starts_at_its_stamp(ctx: Context, sim: AirHockeySim) -> None:
+    """Commands stamped one period ahead (as the joint QP node stamps them) move the arm as
+    the in-process sim's commands meant to start then: queued behind the one in flight."""
+    n = 15
+    with running(ctx, sim, clock_mode="lockstep", task="hit") as (bridge, probe):
+        assert _reset(probe, "hit", 5).success
+        probe.clear()
+        probe.wait_count("js/iiwa_1", 0)
+        for k in range(n):
+            q, dq = _wiggle(k)
+            # the first one unstamped (due 20 ms after it arrives), then one period ahead
+            stamp = probe.latest_js_stamp() + 0.02 if probe.n("js/iiwa_1") else 0.0
+            lockstep_period(probe, command(stamp, q, dq))
+        assert bridge.diagnostics.count("iiwa_1/accepted") == n
+        ros_q = np.array([m.position for m in probe.get("js/iiwa_1")])[19::20]
+    own = AirHockeySim()
+    obs = own.reset("hit", 5)
+    local_q = []
+    for k in range(n):
+        q, dq = _wiggle(k)
+        cmd = (JointCommand(q=q, dq=dq, t_target=obs.t + 0.02) if k == 0 else
+               JointCommand(q=q, dq=dq, t_target=obs.t + 0.04, t_start=obs.t + 0.02))
+        obs = own.step({"iiwa_1": cmd})
+        local_q.append(obs.robots["iiwa_1"].q)
+    np.testing.assert_allclose(ros_q, np.array(local_q), rtol=0, atol=1e-9)
 
 
 def test_lockstep_services_reset_start_pause(ctx: Context, sim: AirHockeySim) -> None:

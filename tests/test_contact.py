@@ -16,8 +16,8 @@ from airli_ros.core.contact import (
     ModalContactPlanner,
     PreparePlanner,
     ShootContactPlanner,
+    RestSlide,
     load_contact_params,
-    prepare_target_velocity,
 )
 from airli_ros.core.geometry import load_robot, load_table
 from airli_ros.core.modes import Mode
@@ -176,23 +176,121 @@ def test_defend_leaves_the_puck_slowed_in_our_half(start: np.ndarray) -> None:
     assert np.all(after[:, 0] < XC) and np.all(after[:, 0] > XC - TABLE.x_rim)  # stays in our half
 
 
-@pytest.mark.parametrize("pos", [(1.0, 0.45), (1.2, -0.46), (0.85, 0.44), (0.75, -0.42), (0.68, 0.0)])
-def test_prepare_sends_the_puck_toward_the_hit_region_centre(pos: tuple[float, float]) -> None:
+# the prepare task's success box (params/referee.yaml, table x in (-0.8, -0.2], |y| < 0.39105), base frame
+SUCCESS_X = (XC - 0.8, XC - 0.2)
+SUCCESS_Y = 0.39105
+
+
+def _in_success_box(xy: np.ndarray) -> bool:
+    return bool(SUCCESS_X[0] < xy[0] <= SUCCESS_X[1] and abs(xy[1]) < SUCCESS_Y)
+
+
+def _slide_past_mallet(puck: np.ndarray, mallet_pos: np.ndarray, seconds: float = 8.0) -> np.ndarray:
+    """The model's noise-free slide of a post-contact puck, our mallet standing where the push left it."""
+    mallet = np.concatenate([mallet_pos, np.zeros(2)])[None]
+    traj, _ = MODEL.simulate(np.asarray(puck, float)[None], steps=int(round(seconds / 0.02)), dt=0.02, rng=None,
+                             mallets=mallet)
+    return traj[0]
+
+
+# resting starts of the prepare task (side strip, bottom strip), base frame
+PREPARE_STARTS = [(1.0, 0.45), (0.85, 0.44), (0.75, -0.42), (1.1, -0.47), (0.63, 0.30), (0.66, -0.2), (0.9, 0.48)]
+
+
+@pytest.mark.parametrize("pos", PREPARE_STARTS)
+def test_prepare_push_sends_a_resting_puck_to_rest_in_the_success_box(pos: tuple[float, float]) -> None:
     prepare = PreparePlanner(MODEL, SPEED, CP.prepare, CP.common, TABLE, ROBOT)
     plan = prepare.plan(belief([pos[0], pos[1], 0.0, 0.0]), HOME, 0.0)
     assert plan.valid, plan.reason
-    assert BOX.contains(plan.mallet_pos)
-    target = np.array([CP.prepare.target_x, CP.prepare.target_y])
-    v_star = prepare_target_velocity(np.array(pos), CP.prepare, TABLE)
-    assert np.linalg.norm(plan.puck_vel_after - v_star) < 0.15
-    traj, modes = MODEL.simulate(np.concatenate([plan.puck_pos, plan.puck_vel_after])[None], steps=200,
-                                 dt=0.02, rng=None)
-    end = traj[0, -1]
-    assert np.linalg.norm(end[:2] - target) < 0.5 * np.linalg.norm(np.array(pos) - target) + 0.05
-    assert CP.shoot.x_min <= end[0] <= CP.shoot.x_max and abs(end[1]) <= CP.shoot.y_abs_max
-    if abs(pos[1]) >= CP.prepare.bank_y_min:  # banked: first toward the near rim, then off it
-        assert math.copysign(1.0, plan.puck_vel_after[1]) == math.copysign(1.0, pos[1])
-        assert np.any(modes[0] == int(PuckMode.WALL))
+    assert BOX.contains(plan.mallet_pos) and plan.mallet_pos[0] <= CP.prepare.mallet_x_max
+    assert np.linalg.norm(plan.mallet_vel) > 0.0  # a push, not a walk round the puck
+    assert np.linalg.norm(plan.puck_pos - plan.mallet_pos) == pytest.approx(R, abs=1e-9)
+    # the mallet comes from home without running through the puck
+    to_contact = plan.mallet_pos - HOME.pos
+    normal = np.array([math.cos(plan.angle), math.sin(plan.angle)])
+    assert to_contact @ normal >= CP.prepare.approach_cos_min * np.linalg.norm(to_contact)
+    after = np.concatenate([plan.puck_pos, plan.puck_vel_after])
+    path = _slide_past_mallet(after, plan.mallet_pos)
+    assert np.all(path[:, 0] < XC)  # never into the opponent half (that ends the task)
+    assert _in_success_box(path[-1, :2]) and np.hypot(*path[-1, 2:]) < 0.05, path[-1]
+    # the planner's own slide to rest agrees with the model's simulation
+    rest, fail = RestSlide(MODEL, TABLE, CP.prepare.max_bounces).rest(after[None], plan.mallet_pos[None], R)
+    assert not fail[0]
+    np.testing.assert_allclose(rest[0], path[-1, :2], atol=0.03)
+
+
+def test_rest_slide_matches_the_model_with_bounces() -> None:
+    rng = np.random.default_rng(11)
+    n = 60
+    states = np.column_stack([rng.uniform(0.65, 1.45, n), rng.uniform(-0.45, 0.45, n),
+                              rng.uniform(-0.6, 0.6, n), rng.uniform(-0.8, 0.8, n)])
+    slide = RestSlide(MODEL, TABLE, max_bounces=6)
+    rest, fail = slide.rest(states)
+    traj, _ = MODEL.simulate(states, steps=600, dt=0.02, rng=None)
+    end = traj[:, -1]
+    in_goal = np.abs(end[:, 0] - XC) > TABLE.x_rim - TABLE.puck_radius + 1e-3  # the model lets a goal through
+    crossed = traj[:, :, 0].max(axis=1) > XC
+    bounced = 0
+    for i in range(n):
+        if in_goal[i] or crossed[i]:
+            assert fail[i]
+            continue
+        assert not fail[i]
+        np.testing.assert_allclose(rest[i], end[i, :2], atol=0.02)
+        bounced += int(np.any(np.abs(traj[i, :, 1]) > TABLE.y_rim - TABLE.puck_radius - 1e-3))
+    assert bounced >= 5  # the comparison covers rim bounces
+
+
+@pytest.mark.parametrize("mean, left_alone", [
+    ([1.0, 0.2, 0.0, 0.0], True),     # at rest inside the box
+    ([0.9, -0.1, 0.1, 0.05], True),   # slides to rest inside it
+    ([1.2, 0.0, 0.1, 0.0], False),    # would come to rest past table x -0.2
+    ([0.9, 0.45, 0.0, 0.0], False),   # at rest by the side rim
+])
+def test_prepare_leaves_a_puck_coming_to_rest_in_the_box_alone(mean: list[float], left_alone: bool) -> None:
+    prepare = PreparePlanner(MODEL, SPEED, CP.prepare, CP.common, TABLE, ROBOT)
+    assert prepare.resting_in_hold_box(np.array(mean)) is left_alone
+    plan = prepare.plan(belief(mean), HOME, 0.0)
+    assert plan.valid is not left_alone, plan.reason
+    if left_alone:
+        assert "left alone" in plan.reason
+
+
+def test_prepare_walks_round_a_puck_to_push_it_back_from_the_far_side() -> None:
+    # a puck on the rim past the box: only a push from its far (+x) side brings it back,
+    # and the straight way there from home runs through it
+    prepare = PreparePlanner(MODEL, SPEED, CP.prepare, CP.common, TABLE, ROBOT)
+    puck = np.array([XC - 0.25, -0.48])
+    b = belief([puck[0], puck[1], 0.0, 0.0])
+    mallet = HOME
+    radius = R + CP.prepare.stage_clearance
+    for step in range(6):
+        plan = prepare.plan(b, mallet, 0.0)
+        assert plan.valid, plan.reason
+        if np.linalg.norm(plan.mallet_vel) > 0.0:
+            break
+        # a move round the puck: to the circle outside the contact circle, never through the puck
+        assert np.linalg.norm(plan.mallet_pos - puck) == pytest.approx(radius, abs=1e-9)
+        assert BOX.contains(plan.mallet_pos)
+        seg = plan.mallet_pos - mallet.pos
+        u = np.clip((puck - mallet.pos) @ seg / (seg @ seg), 0.0, 1.0)
+        assert np.linalg.norm(mallet.pos + u * seg - puck) >= R
+        mallet = MalletState(plan.mallet_pos.copy(), np.zeros(2))
+    else:
+        pytest.fail("the mallet never got round the puck")
+    assert step >= 1 and plan.mallet_pos[0] > puck[0]  # walked round, pushes from the far side
+    path = _slide_past_mallet(np.concatenate([plan.puck_pos, plan.puck_vel_after]), plan.mallet_pos)
+    assert np.all(path[:, 0] < XC) and _in_success_box(path[-1, :2]), path[-1]
+
+
+def test_contact_points_lie_inside_the_mallet_mpc_box() -> None:
+    # the MPC refuses a contact outside its own box (control.yaml mpc: x_max, bound_margin)
+    from airli_ros.core.params import load_section
+    from airli_ros.core.vpsto import MpcConfig
+
+    mpc = load_section(MpcConfig, "control", "mpc")
+    assert CP.common.mallet_margin >= mpc.bound_margin
+    assert CP.prepare.mallet_x_max <= mpc.x_max - mpc.bound_margin
 
 
 @settings(max_examples=25, deadline=None)

@@ -219,6 +219,31 @@ def test_watchdog_and_bad_references_brake_to_rest_within_the_limits(case: str) 
     assert max(speeds) <= speeds[0] + 1e-9
 
 
+def test_with_a_lead_each_command_is_planned_from_the_end_of_the_one_before() -> None:
+    """lead = dt: a tick at t plans the step t + dt -> t + 2 dt from the previous command
+    (due at t + dt), whatever the measurement lagging behind it says, and the command
+    says when it starts."""
+    cfg = replace(CFG, lead=CFG.dt)
+    ctl = JointQpController(cfg, KIN)
+    q = arm_at(0.8, 0.0)
+    dq = np.zeros(7)
+    t = 0.0
+    prev = None
+    for k in range(8):
+        ref = MalletRef(t + cfg.lead + cfg.dt, np.array([0.8 + 0.02 * (k + 2), 0.0]),
+                        np.array([1.0, 0.0]), np.zeros(2))
+        out = ctl.step(q, dq, ref, t)
+        assert out.status is JointQpStatus.OK
+        assert out.t_start == pytest.approx(t + cfg.dt) and out.t_target == pytest.approx(t + 2 * cfg.dt)
+        if prev is not None:
+            step = cfg.dt * (cfg.theta * out.dq_cmd + (1.0 - cfg.theta) * prev.dq_cmd)
+            np.testing.assert_allclose(out.q_cmd, prev.q_cmd + step, rtol=0, atol=1e-12)
+            q, dq = prev.q_cmd, prev.dq_cmd  # the arm reaches a command one tick after it
+        prev = out
+        t = round(t + cfg.dt, 9)
+    assert float(np.linalg.norm((KIN.ee_jacobian(prev.q_cmd) @ prev.dq_cmd)[:2])) > 0.5
+
+
 def test_bad_joint_state_holds_the_last_command() -> None:
     ctl = JointQpController(CFG, KIN)
     bad = np.full(7, np.nan)
@@ -239,7 +264,9 @@ def test_bad_joint_state_holds_the_last_command() -> None:
 
 
 def test_closed_loop_mpc_and_qp_hit_the_contact() -> None:
-    """Kinematic closed loop (q += step, no dynamics): MPC plan -> QP -> contact errors."""
+    """Kinematic closed loop (the arm is at each command at its time, no dynamics):
+    MPC plan -> QP -> contact errors. With the QP's lead a command is reached one lead
+    later than the tick after it (the arm holds until the first one is due)."""
     mpc = MalletMPC(
         load_section(MpcConfig, "control", "mpc"), load_table(), ROBOT, load_speed_map(), seed=3
     )
@@ -255,6 +282,7 @@ def test_closed_loop_mpc_and_qp_hit_the_contact() -> None:
         contact = ContactTarget(c_pos, v_c, float(rng.uniform(0.4, 0.9)))
         t = 0.0
         ts, ps, vs = [], [], []
+        due: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # commands by their time
         while t < contact.t + 0.06:
             J = KIN.ee_jacobian(q)
             p, v = KIN.ee_position(q)[:2], (J @ dq)[:2]
@@ -264,9 +292,10 @@ def test_closed_loop_mpc_and_qp_hit_the_contact() -> None:
             res = mpc.plan(p, v, contact, t)
             out = ctl.step(q, dq, res.reference, t)
             assert out.status is JointQpStatus.OK
-            q, dq = out.q_cmd, out.dq_cmd
-            assert all(referee_ok(q).values())
+            due[round(out.t_target, 9)] = (out.q_cmd, out.dq_cmd)
             t = round(t + CFG.dt, 9)
+            q, dq = due.pop(t, (q, dq))
+            assert all(referee_ok(q).values())
         ps_a, vs_a = np.array(ps), np.array(vs)
         p_at = np.array([np.interp(contact.t, ts, ps_a[:, k]) for k in range(2)])
         v_at = np.array([np.interp(contact.t, ts, vs_a[:, k]) for k in range(2)])

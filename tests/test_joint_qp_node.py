@@ -48,6 +48,7 @@ from airli_ros.nodes.common import (
     from_duration,
     from_stamp,
     ns_to_stamp,
+    stamp_to_ns,
 )
 from airli_ros.nodes.convert import (
     JointStateData,
@@ -113,6 +114,7 @@ class Loop:
                         for s in ("pause", "start", "stop", "reset")}
         self.q = ROBOT.q_home_array.copy()
         self.dq = np.zeros(7)
+        self._due: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # commands by due time [ns]
         self.ns = T0_NS - TICK_NS
         self.spinner = BackgroundSpinner([self.node, self.probe], context=self.ctx)
 
@@ -181,9 +183,14 @@ class Loop:
         assert ok, f"no command for {t_next:.3f} s"
         with self.cond:
             cmd = self.commands[-1]
-        # the perfect robot: it is where the command said, when it said
-        self.q = np.array(cmd.points[0].positions)
-        self.dq = np.array(cmd.points[0].velocities)
+        # the perfect robot: it is where a command said, when it said; at the next tick
+        # (with the QP's lead, the command of the tick before this one is due then)
+        due_ns = stamp_to_ns(cmd.header.stamp) + round(from_duration(cmd.points[0].time_from_start) * 1e9)
+        self._due[due_ns] = (np.array(cmd.points[0].positions), np.array(cmd.points[0].velocities))
+        now = self._due.pop(t_next_ns + step_ns, None)
+        if now is not None:
+            self.q, self.dq = now
+        self._due = {k: v for k, v in self._due.items() if k > t_next_ns + step_ns}
         return cmd
 
     def call(self, service: str) -> Trigger.Response:
@@ -222,8 +229,8 @@ def check_command(
     cmd: JointTrajectory, t: float, names: tuple[str, ...]
 ) -> tuple[np.ndarray, np.ndarray]:
     """The message is a point 20 ms ahead (and its continuation 40 ms ahead), stamped with
-    the tick, every point within 0.95 of every limit."""
-    assert from_stamp(cmd.header.stamp) == pytest.approx(t, abs=1e-9)
+    the tick plus the QP's lead, every point within 0.95 of every limit."""
+    assert from_stamp(cmd.header.stamp) == pytest.approx(t + QP_CFG.lead, abs=1e-9)
     assert tuple(cmd.joint_names) == names and len(cmd.points) in (1, 2)
     for k, pt in enumerate(cmd.points):
         assert from_duration(pt.time_from_start) == pytest.approx((k + 1) * QP_CFG.dt, abs=1e-9)
@@ -448,7 +455,8 @@ def test_pause_start_stop_services() -> None:
             assert loop.cond.wait_for(lambda: len(loop.commands) > n_before, WAIT_S)
             immediate = loop.commands[-1]
         assert res.success and "braking command sent" in res.message
-        assert from_stamp(immediate.header.stamp) == pytest.approx(loop.t, abs=1e-9)
+        # sent at once, starting where the command in flight ends
+        assert from_stamp(immediate.header.stamp) == pytest.approx(loop.t + QP_CFG.lead, abs=1e-9)
         assert speed(immediate) < v_run
         stopped = [loop.step(mpc, step_ns=TICK_NS // 2)]  # back on the tick grid
         stopped += [loop.step(mpc) for _ in range(39)]

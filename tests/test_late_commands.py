@@ -77,6 +77,78 @@ def test_late_command_keeps_the_planned_speed(sim: AirHockeySim) -> None:
     assert worst_squeezed > worst
 
 
+def _desired_path(arrive_ms: int, t_start: float, v: np.ndarray) -> np.ndarray:
+    """Desired (q, dq) of joint 1 every ms over 40 ms: a ramp to ``v`` due at DT (its
+    continuation at 2 DT), then a command to 1.5 v due at 2 DT, meant to start at
+    ``t_start``, handed over ``arrive_ms`` ms in."""
+    s = AirHockeySim()
+    s.reset("prepare", 0)
+    q0 = s.desired("iiwa_1")[0]
+    q1 = q0 + 0.5 * DT * v
+    assert s.set_command("iiwa_1", JointCommand(q=q1, dq=v, t_target=DT, next_q=q1 + DT * v,
+                                                next_dq=v, next_t_target=2 * DT)).accepted
+    q2 = q1 + DT * 1.25 * v
+    cmd = JointCommand(q=q2, dq=1.5 * v, t_target=2 * DT, t_start=t_start)
+    out = []
+    for k in range(40):
+        if k == arrive_ms:
+            assert s.set_command("iiwa_1", cmd).accepted
+        q, dq = s.desired("iiwa_1")
+        out.append((q[0], dq[0]))
+        s.step_physics(1)
+    return np.array(out)
+
+
+def test_command_stamped_ahead_waits_for_the_one_in_flight_whenever_it_arrives() -> None:
+    """A command meant to start where the one in flight ends (the joint QP's lead) gives
+    the same desired path whether it arrives 1, 10 or 19 ms before its start, that path
+    follows the command in flight up to its end, and its velocity has no jump there."""
+    v = np.zeros(7)
+    v[0] = 0.5
+    paths = [_desired_path(k, DT, v) for k in (1, 10, 19)]
+    for other in paths[1:]:
+        np.testing.assert_allclose(other, paths[0], rtol=0, atol=1e-12)
+    alone = _desired_path(99, DT, v)  # never sent: the ramp and its continuation
+    np.testing.assert_allclose(paths[0][:21], alone[:21], rtol=0, atol=1e-12)
+    assert paths[0][20, 1] == pytest.approx(0.5, abs=1e-12)
+    assert np.max(np.abs(np.diff(paths[0][:, 1]))) < 0.03  # <= 30 rad/s^2 over 1 ms steps
+    assert paths[0][39, 1] == pytest.approx(1.5 * 0.5, abs=0.02)
+
+
+def test_lockstep_commands_stamped_ahead_are_each_reached_at_their_time(sim: AirHockeySim) -> None:
+    """Lockstep with a lead: at each tick t the command for t + 2 DT, meant to start at
+    t + DT, arrives while the one due at t + DT is still queued behind the current
+    segment; the arm's desired state passes through every command at its time."""
+    q0 = sim.desired("iiwa_1")[0]
+    w = 2.0 * np.pi
+    cmds = []
+    for k in range(12):
+        t = sim.t
+        tk = t + 2 * DT
+        q = q0 + 0.05 * np.sin(w * tk) * np.ones(7)
+        dq = 0.05 * w * np.cos(w * tk) * np.ones(7)
+        assert sim.set_command("iiwa_1", JointCommand(q=q, dq=dq, t_target=tk, t_start=t + DT)).accepted
+        cmds.append((tk, q, dq))
+        sim.step_physics(20)
+        due = [c for c in cmds if abs(c[0] - sim.t) < 1e-9]
+        if k >= 1:
+            q_des, dq_des = sim.desired("iiwa_1")
+            np.testing.assert_allclose(q_des, due[0][1], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(dq_des, due[0][2], rtol=0, atol=1e-12)
+
+
+def test_command_stamped_ahead_inside_the_segment_cuts_it_there() -> None:
+    """Meant to start 5 ms before the segment in flight ends: the segment is cut at that
+    time and the command's cubic starts from the state there (no jump)."""
+    v = np.zeros(7)
+    v[0] = 0.5
+    early = _desired_path(3, 0.015, v)
+    alone = _desired_path(99, DT, v)
+    np.testing.assert_allclose(early[:16], alone[:16], rtol=0, atol=1e-12)
+    assert not np.allclose(early[17:21], alone[17:21], atol=1e-9)
+    assert np.max(np.abs(np.diff(early[:, 1]))) < 0.03
+
+
 def test_continuation_is_followed_when_no_command_comes(sim: AirHockeySim) -> None:
     v = np.zeros(7)
     v[3] = 0.4

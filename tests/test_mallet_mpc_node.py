@@ -64,6 +64,7 @@ TABLE = load_table()
 KIN = IiwaKinematics(ROBOT)
 AGENT = load_agent_config()
 MPC_CFG = load_section(MpcConfig, "control", "mpc")
+REF_AHEAD = MPC_CFG.lead + MPC_CFG.dt  # [s] a reference is stamped this long after its tick
 NODE_PARAMS = dataclasses.replace(load_mallet_mpc_node_params(), seed=7, log_period_s=0.0,
                                   diagnostics_period_s=0.1)
 # the arm held still with the mallet at (0.95, 0.15), away from every rest point
@@ -223,11 +224,11 @@ def run() -> Iterator[Run]:
 def _in_phase(run: Run, name: str) -> list[tuple[float, MalletReference]]:
     start = run.phase_start[name]
     ph = next(p for p in PHASES if p.name == name)
-    return [r for r in run.refs if start - 1e-9 <= r[0] - MPC_CFG.dt < start + ph.duration_s - 1e-9]
+    return [r for r in run.refs if start - 1e-9 <= r[0] - REF_AHEAD < start + ph.duration_s - 1e-9]
 
 
 def _planning_times(run: Run, name: str) -> list[float]:
-    return [r[0] - MPC_CFG.dt for r in _in_phase(run, name)]
+    return [r[0] - REF_AHEAD for r in _in_phase(run, name)]
 
 
 # ------------------------------------------------------------------------- tests
@@ -255,7 +256,7 @@ def test_references_equal_the_mpc_run_directly(run: Run) -> None:
     traj_by_t = {from_stamp(m.header.stamp): m for m in run.trajs}
     statuses = set()
     for t_ref, msg in phase:
-        t = t_ref - MPC_CFG.dt
+        t = t_ref - REF_AHEAD
         traj = traj_by_t[min(traj_by_t, key=lambda s: abs(s - t))]
         t_plan = from_stamp(traj.header.stamp)
         assert abs(t_plan - t) < 1e-9
@@ -300,15 +301,15 @@ def test_no_valid_plan_goes_to_the_rest_point(
         ref = mallet_reference_from_msg(msg)
         assert not ref.brake and np.all(np.isfinite(ref.pos))
         # the first step leaves the held mallet toward the rest point
-        if t_ref - MPC_CFG.dt >= settled[0]:
+        if t_ref - REF_AHEAD >= settled[0]:
             to_rest = np.asarray(rest) - MALLET_HELD
             assert float(np.dot(ref.pos - MALLET_HELD, to_rest)) > 0.0
 
 
 def test_stale_joint_states_give_a_braking_reference(run: Run) -> None:
     phase = _in_phase(run, "stale joint states")
-    braking = [t - MPC_CFG.dt for t, m in phase if m.brake]
-    planning = [t - MPC_CFG.dt for t, m in phase if not m.brake]
+    braking = [t - REF_AHEAD for t, m in phase if m.brake]
+    planning = [t - REF_AHEAD for t, m in phase if not m.brake]
     timeout = NODE_PARAMS.joint_state_timeout_s
     assert braking and planning
     # braking from the first tick past the timeout, and every tick after

@@ -93,3 +93,18 @@ def test_every_parameter_file_loads_through_airli_params(capsys) -> None:
     stems = {p.stem for p in (Path(__file__).resolve().parents[1] / "params").glob("*.yaml")}
     generated = {"puck_dynamics", "speed_map", "energy_model", "shooting_dataset_meta"}
     assert stems - generated - set(LOADERS) == set()
+
+
+def test_the_mpc_and_the_joint_qp_share_their_period_and_lead() -> None:
+    """The MPC plans from where the command in flight ends, the QP steps from there: both
+    start ``lead`` after the tick, and the QP node knows how far ahead references are."""
+    from airli_ros.core.joint_qp import JointQpConfig
+    from airli_ros.core.params import load_section
+    from airli_ros.core.vpsto import MpcConfig
+    from airli_ros.nodes.joint_qp import load_joint_qp_node_params
+
+    mpc = load_section(MpcConfig, "control", "mpc")
+    qp = load_section(JointQpConfig, "control", "joint_qp")
+    assert mpc.lead == pytest.approx(qp.lead) and mpc.dt == pytest.approx(qp.dt)
+    assert 0.0 <= qp.lead <= qp.dt  # at most one command in flight
+    assert load_joint_qp_node_params().reference_lead_s == pytest.approx(mpc.lead + mpc.dt)

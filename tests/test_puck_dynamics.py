@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +27,10 @@ from airli_ros.core.puck_dynamics import (
     fit_modes,
     load_contact_settings,
     load_physics_params,
+    load_puck_model,
     transitions_from_track,
 )
+from airli_ros.core.puck_dynamics import _One as OneStep
 
 TABLE = load_table()
 CENTRE = TABLE.table_to_base(np.zeros(2))  # (1.51, 0)
@@ -379,3 +382,136 @@ def test_rollout_states_batch_matches_single_rollouts(model: PhysicsPuckModel) -
             assert batch.t_cross[i] == pytest.approx(one.t_cross, abs=1e-12)
             np.testing.assert_allclose(batch.v_cross[i], one.state_cross[2:], atol=1e-12)
     assert batch.crossed[0] and not batch.crossed[1]  # into the mouth; off the end rim
+
+
+# ---- the scalar one-state contact path of step() against the batch engine
+
+SCALAR_RTOL = 1e-12
+# after a mallet contact the covariance and Jacobian carry the rounding noise of the
+# contact map's central differences (step 1e-7 m: ~1e-16 / 1e-7 relative), in both paths
+MALLET_FD_RTOL = 1e-8
+
+
+def _unit(angle: float) -> np.ndarray:
+    return np.array([math.cos(angle), math.sin(angle)])
+
+
+def _random_cov(rng: np.random.Generator) -> np.ndarray:
+    low = rng.standard_normal((4, 4)) * np.array([2e-3, 2e-3, 5e-2, 5e-2])[:, None]
+    return low @ low.T + np.diag([1e-7, 1e-7, 1e-5, 1e-5])
+
+
+def _contact_case(
+    rng: np.random.Generator, kind: str
+) -> tuple[np.ndarray, np.ndarray, float, MalletState | None]:
+    """A puck state about to meet a rim, a corner, the goal mouth or a moving mallet."""
+    cx, cy = CENTRE
+    speed = rng.uniform(0.2, 4.0)
+    mallet = None
+    if kind == "side":
+        sy = rng.choice([-1.0, 1.0])
+        pos = np.array([cx + 0.95 * rng.uniform(-X_LIM, X_LIM),
+                        cy + sy * (Y_LIM - rng.uniform(0.0, 0.04))])
+        vel = speed * _unit(rng.uniform(0.1, math.pi - 0.1)) * np.array([1.0, sy])
+    elif kind == "corner":
+        sx, sy = rng.choice([-1.0, 1.0], size=2)
+        pos = np.array([cx + sx * (X_LIM - rng.uniform(0.0, 0.06)),
+                        cy + sy * (Y_LIM - rng.uniform(0.0, 0.06))])
+        vel = speed * _unit(rng.uniform(0.1, math.pi / 2 - 0.1)) * np.array([sx, sy])
+    elif kind == "mouth":  # either side of the mouth's edge, some already past the line
+        sx = rng.choice([-1.0, 1.0])
+        pos = np.array([cx + sx * (X_LIM - rng.uniform(-0.015, 0.04)),
+                        cy + rng.uniform(-1.3, 1.3) * TABLE.goal_half_width])
+        vel = speed * np.array([sx * rng.uniform(0.3, 1.0), rng.uniform(-0.7, 0.7)])
+    else:  # a mallet closing in (kind "mallet_rim": next to a rim as well)
+        if kind == "mallet":
+            pos = np.array([cx + rng.uniform(-0.7, 0.7) * X_LIM,
+                            cy + rng.uniform(-0.7, 0.7) * Y_LIM])
+        else:
+            sy = rng.choice([-1.0, 1.0])
+            pos = np.array([cx + rng.uniform(-0.8, 0.8) * X_LIM,
+                            cy + sy * (Y_LIM - rng.uniform(0.0, 0.05))])
+        ang = rng.uniform(-math.pi, math.pi)
+        m_pos = pos - (R_CONTACT + rng.uniform(0.0, 0.06)) * _unit(ang)
+        mallet = MalletState(m_pos, rng.uniform(0.3, 3.0) * _unit(ang + rng.uniform(-0.6, 0.6)))
+        vel = speed * rng.uniform(0.0, 1.0) * _unit(rng.uniform(-math.pi, math.pi))
+    dt = float(rng.choice([1 / 120, 1 / 120, rng.uniform(0.02, 0.08)]))  # up to 4 sub-steps
+    return np.concatenate([pos, vel]), _random_cov(rng), dt, mallet
+
+
+def _assert_close(actual: np.ndarray, expected: np.ndarray, rtol: float, what: str) -> None:
+    scale = max(float(np.abs(expected).max()), 1e-300)
+    np.testing.assert_allclose(actual, expected, rtol=rtol, atol=rtol * scale, err_msg=what)
+
+
+@pytest.mark.parametrize("variant", ["learned", "physics", "physics_one_event"])
+def test_scalar_contact_step_matches_batch_engine(variant: str) -> None:
+    model = load_puck_model("physics" if variant.startswith("physics") else "learned", TABLE)
+    if variant == "physics_one_event":  # the event cap: the rest of a sub-step slides free
+        model = PhysicsPuckModel(TABLE, load_physics_params(),
+                                 replace(load_contact_settings(), max_events_per_step=1))
+    max_substep = model.settings.max_substep
+    rng = np.random.default_rng(7)
+    seen = {"wall": 0, "mallet": 0, "multi": 0, "substeps": 0, "mixed": 0, "goal": 0}
+    for kind in ("side", "corner", "mouth", "mallet", "mallet_rim"):
+        for i in range(40):
+            s, p, dt, mallet = _contact_case(rng, kind)
+            mal = None if mallet is None else mallet.as_vector()
+            prop = model._propagate(s[None], dt, mallet=None if mal is None else mal[None],
+                                    cov=p[None], want_jac=True)
+            ref = OneStep.of(prop)
+            one = model._step_one(s, p, dt, mal)
+            tag = f"{kind} #{i}: s={s.tolist()}, dt={dt}, mallet={mal}"
+            assert one.mode == ref.mode, tag
+            fd = MALLET_FD_RTOL if ref.mode == Mode.MALLET else SCALAR_RTOL
+            _assert_close(one.mean, ref.mean, SCALAR_RTOL, f"mean, {tag}")
+            _assert_close(one.cov, ref.cov, fd, f"cov, {tag}")
+            _assert_close(one.jac, ref.jac, fd, f"jacobian, {tag}")
+            # the last rim contact, which the filter's mixing reads
+            assert math.isfinite(one.wall_tau) == math.isfinite(ref.wall_tau), tag
+            if math.isfinite(ref.wall_tau):
+                assert one.wall_tau == pytest.approx(ref.wall_tau, rel=SCALAR_RTOL), tag
+                np.testing.assert_array_equal(one.wall_normal, ref.wall_normal, err_msg=tag)
+                _assert_close(one.wall_pre, ref.wall_pre, SCALAR_RTOL, f"wall_pre, {tag}")
+                _assert_close(one.wall_pre_cov, ref.wall_pre_cov, fd, f"wall_pre_cov, {tag}")
+            # step() as a whole, with and without the two-branch mixing
+            plain = model.step(s, p, dt, mallet)
+            for mix in (False, True):
+                res = model.step(s, p, dt, mallet, mix_contacts=mix)
+                want = model._step_result(ref, dt, mix)
+                assert res.mode == want.mode, tag
+                _assert_close(res.mean, want.mean, fd if mix else SCALAR_RTOL, f"mix {mix}, {tag}")
+                _assert_close(res.cov, want.cov, fd, f"mix {mix} cov, {tag}")
+                _assert_close(res.jacobian, want.jacobian, fd, f"mix {mix} jacobian, {tag}")
+                if mix and not np.array_equal(res.mean, plain.mean):
+                    seen["mixed"] += 1
+            seen["wall"] += int(ref.mode == Mode.WALL)
+            seen["mallet"] += int(ref.mode == Mode.MALLET)
+            seen["multi"] += int(prop.events[0] >= 2)
+            seen["substeps"] += int(dt > max_substep and ref.mode != Mode.FREE)
+            seen["goal"] += int(abs(s[0] - CENTRE[0]) > X_LIM + 0.01)
+    # the draws reach every branch: rims, mallet, several events, sub-steps, mixing, goals
+    assert min(seen.values()) >= 5, seen
+
+
+@pytest.mark.parametrize("kind", ["learned", "physics"])
+def test_scalar_building_blocks_match_batch_ones(kind: str) -> None:
+    model = load_puck_model(kind, TABLE)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        s = np.concatenate([CENTRE + rng.uniform(-0.9, 0.9, 2) * [X_LIM, Y_LIM],
+                            rng.uniform(-4.0, 4.0, 2)])
+        tau, speed2 = rng.uniform(-0.02, 0.02), float(s[2:] @ s[2:])
+        _assert_close(model._flow_one(tau), model._phi(np.array([tau]))[0], SCALAR_RTOL, "phi")
+        _assert_close(model._q_one(tau, speed2),
+                      model._q_discrete(np.array([tau]), np.array([speed2]))[0], SCALAR_RTOL, "Qd")
+        for rim in range(4):
+            want = model._wall_jump(s[None], model._normals[rim][None])
+            for got, ref in zip(model._rim_jump_one(s, rim), want, strict=True):
+                _assert_close(got, ref[0], SCALAR_RTOL, f"rim {rim}")
+        # the same contact state: the central differences agree too
+        mal = np.concatenate([s[:2] - R_CONTACT * _unit(rng.uniform(-math.pi, math.pi)),
+                              rng.uniform(-3.0, 3.0, 2)])
+        want = model._mallet_jump(s[None], mal[None])
+        for got, ref in zip(model._mallet_jump_one(s, mal), want, strict=True):
+            _assert_close(got, ref[0], SCALAR_RTOL, "mallet")

@@ -95,7 +95,12 @@ def _bounded(mpc: MalletMPC, P: np.ndarray, tol: float = 1e-6) -> bool:
 def _follow_reference(
     mpc: MalletMPC, start: np.ndarray, contact: ContactTarget, t0: float, dt: float
 ) -> tuple[list, np.ndarray]:
-    """Run the MPC with the mallet on its own reference (perfect tracking)."""
+    """Run the MPC with the mallet on its executed path (perfect tracking).
+
+    Ticks are at ``t``; with the MPC's lead each plan starts at ``t + lead``, and the
+    mallet at the next tick is on the path just planned (at its start when the lead is
+    one period: the end of the command in flight).
+    """
     p = start.copy()
     v = np.zeros(2)
     t = t0
@@ -106,8 +111,10 @@ def _follow_reference(
             np.linspace(t, max(contact.t, t + dt), 60)
         )  # dense, to the contact
         out.append((t, res, path))
-        p, v = res.reference.pos, res.reference.vel
         t = round(t + dt, 9)
+        at = mpc.executed_path(np.array([t]))
+        assert at is not None
+        p, v = at[0][0], at[1][0]
     return out, p
 
 
@@ -145,7 +152,7 @@ def test_perfect_tracking_reaches_the_contact_state_on_time(mpc_parts: tuple) ->
     v_c = 0.9 * mpc.speed_map.max_speed(c_pos, 0.2) * np.array([math.cos(0.2), math.sin(0.2)])
     contact = ContactTarget(c_pos, v_c, 0.64)
     ticks, _ = _follow_reference(mpc, np.array([0.7, -0.1]), contact, 0.0, mpc.config.dt)
-    last = [(t, res) for t, res, _ in ticks if t < contact.t][-1]
+    last = [(t, res) for t, res, _ in ticks if t + mpc.config.lead < contact.t][-1]
     t_last, res_last = last
     # the path executed at the last tick before contact passes the contact point at t_c
     p_c, v_at_c = mpc_path_at(mpc, ticks, contact.t)
@@ -296,7 +303,8 @@ def test_a_hit_follows_through_at_its_contact_velocity_then_brakes(mpc_parts: tu
     v_c = 0.8 * mpc.speed_map.max_speed(c_pos, 0.0) * np.array([1.0, 0.0])
     contact = ContactTarget(c_pos, v_c, 0.64)
     ticks, _ = _follow_reference(mpc, np.array([0.8, 0.1]), contact, 0.0, mpc.config.dt)
-    after = [(t, res) for t, res, _ in ticks if t >= contact.t]
+    lead = mpc.config.lead  # a tick at t plans from t + lead
+    after = [(t + lead, res) for t, res, _ in ticks if t + lead >= contact.t]
     follow = [res for t, res in after if t - contact.t < mpc.config.follow_through - 1e-9]
     assert follow and all(r.status is MpcStatus.FOLLOW_THROUGH for r in follow)
     for r in follow:  # on along the contact velocity, not braking

@@ -40,6 +40,8 @@ class AgentConfig:
     shoot_in_defend: bool = param(False, doc="defend task: SHOOT plans (False: a SHOOT mode goes home)")
     shoot_in_prepare: bool = param(False, doc="prepare task: SHOOT plans (False: a SHOOT mode goes home)")
     prepare_in_defend: bool = param(True, doc="defend task: PREPARE plans (False: a PREPARE mode goes home)")
+    prepare_for_shoot: bool = param(True, doc="prepare task: a SHOOT mode that may not shoot plans PREPARE "
+                                              "(False: it goes home)")
     planner_max_substep: float = param(0.08, unit="s", lo=1e-4, hi=0.1,
                                        doc="sub-step of the contact planners' own puck model")
 
@@ -71,10 +73,13 @@ def task_mode(config: AgentConfig, task: str | None, mode: Mode) -> Mode:
 
     A SHOOT the task does not allow (:func:`shoot_allowed`), and a PREPARE in the defend
     task unless ``prepare_in_defend``, go HOME: once the puck is stopped in our half a
-    defend episode is won by leaving it there.
+    defend episode is won by leaving it there. In the prepare task a SHOOT that is not
+    allowed plans PREPARE instead (``prepare_for_shoot``): the selector's hit region is
+    wider than the task's success box, and the prepare planner leaves alone a puck that
+    comes to rest inside that box.
     """
     if mode == Mode.SHOOT and not shoot_allowed(config, task):
-        return Mode.HOME
+        return Mode.PREPARE if task == "prepare" and config.prepare_for_shoot else Mode.HOME
     if mode == Mode.PREPARE and task == "defend" and not config.prepare_in_defend:
         return Mode.HOME
     return mode
@@ -319,6 +324,12 @@ class AgentPlayer:
                                         opponent_mallet=obs.opponent_mallet), float(obs.t))
         self.last = step
         return step.command.q_cmd, step.command.dq_cmd
+
+    @property
+    def command_lead(self) -> float:
+        """[s] the (q, dq) of :meth:`command` are for ``t + command_lead + dt``, from the state
+        at ``t + command_lead`` (the joint QP's ``lead``)."""
+        return self.agent.s.qp.config.lead
 
     @property
     def state(self) -> str:

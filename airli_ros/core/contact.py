@@ -17,11 +17,14 @@ at least ``commit_min`` ahead, so the contact does not recede tick after tick.
   on the mallet mode's post-contact puck: vx near a small positive target, small vy,
   a penalty on the probability of vx < -vx_tolerance (toward our goal) and on a rest
   position (free slide of the mean) outside our half's middle band.
-* **Prepare**: a target post-contact velocity is set from the puck position (toward
-  the hit-region centre, banked off the near side rim when the puck is near one, off
-  our end rim when the mallet cannot get behind it); candidates (contact times x
-  contact angles x mallet speeds along the normal) are scored by the expected squared
-  error of the post-contact velocity against it.
+* **Prepare**: candidates (contact times x contact angles x mallet speeds along the
+  normal) are scored by where the post-contact puck comes to rest (:class:`RestSlide`:
+  free slide with rim bounces, at a few speed factors) against the task's box, with a
+  failure cost for a slide into a goal, past the centre line or back into the stopped
+  mallet; a heuristic target velocity (toward the hit-region centre, banked off the
+  near side rim or our end rim) centres the local angles and adds a small pull. A puck
+  already coming to rest in the box is left alone; a contact whose straight approach
+  runs through the puck is reached by first walking the mallet around the puck.
 
 Bad input (invalid or stale belief, NaN, a puck off the table), an unreachable puck or
 no feasible candidate give ``valid=False`` with a reason; no plan ever carries NaN or
@@ -67,6 +70,7 @@ __all__ = [
     "PreparePlanner",
     "ModalContactPlanner",
     "prepare_target_velocity",
+    "RestSlide",
     "min_time_double_integrator",
 ]
 
@@ -174,14 +178,54 @@ class PrepareParams:
     n_angles: int = param(36, lo=1, hi=720, doc="contact angles over the full circle")
     n_local: int = param(15, lo=0, hi=720, doc="extra angles around the target direction")
     local_spread: float = param(0.6, unit="rad", lo=0.0, hi=3.2)
-    n_speeds: int = param(10, lo=1, hi=200, doc="mallet speeds along the normal in (0, mallet_speed_max]")
+    n_speeds: int = param(10, lo=1, hi=200,
+                          doc="mallet speeds along the normal, geometric in [mallet_speed_min, mallet_speed_max]")
+    mallet_speed_min: float = param(0.06, unit="m/s", lo=0.001, hi=5.0)
     mallet_speed_max: float = param(1.5, unit="m/s", lo=0.0, hi=5.0)
     w_var: float = param(1.0, unit="-", lo=0.0, hi=100.0, doc="weight of the post-contact velocity variance")
+    w_vel: float = param(0.1, unit="s^2/m^2", lo=0.0, hi=100.0,
+                         doc="weight of the squared error against the heuristic target velocity")
+    hold_x_min: float = param(0.73, unit="m", lo=0.0, hi=3.0,
+                              doc="a puck whose predicted rest lies in this box is left alone: x from ...")
+    hold_x_max: float = param(1.29, unit="m", lo=0.0, hi=3.0, doc="... to this ...")
+    hold_y_abs_max: float = param(0.37, unit="m", lo=0.0, hi=1.0, doc="... and |y| up to this")
+    aim_x_min: float = param(0.80, unit="m", lo=0.0, hi=3.0, doc="box the predicted rest is aimed into: x from ...")
+    aim_x_max: float = param(1.22, unit="m", lo=0.0, hi=3.0, doc="... to this ...")
+    aim_y_abs_max: float = param(0.30, unit="m", lo=0.0, hi=1.0, doc="... and |y| up to this")
+    w_rest: float = param(50.0, unit="1/m^2", lo=0.0, hi=1e6,
+                          doc="weight of the rest's squared distance outside the aim box")
+    w_target: float = param(1.0, unit="1/m^2", lo=0.0, hi=1e6,
+                            doc="weight of the rest's squared distance to the target")
+    w_fail: float = param(10.0, unit="-", lo=0.0, hi=1e6,
+                          doc="cost of a slide into a goal, into the opponent half or back into the mallet")
+    rest_speed_scales: tuple[float, ...] = param((0.75, 1.0, 1.25), unit="-", lo=0.1, hi=3.0,
+                                                 doc="post-contact speed factors the rest cost is averaged over "
+                                                     "(the executed push is not exact)")
+    max_bounces: int = param(3, lo=0, hi=10, doc="rim bounces followed in the slide to rest")
+    approach_cos_min: float = param(0.2, unit="-", lo=-1.0, hi=1.0,
+                                    doc="cosine between the straight approach to the contact point and the "
+                                        "contact normal, at least (below: the mallet would run into the puck)")
+    mallet_x_max: float = param(1.43, unit="m", lo=0.0, hi=3.0,
+                                doc="contact mallet x at most (the mallet MPC's reach, control.yaml mpc.x_max, "
+                                    "less its bound margin)")
+    stage_gain: float = param(0.3, unit="-", lo=0.0, hi=1e6,
+                              doc="a contact behind the puck (approach blocked) this much cheaper than the best "
+                                  "clear one: the mallet walks around the puck to it first")
+    stage_clearance: float = param(0.05, unit="m", lo=0.0, hi=0.5,
+                                   doc="walking around: kept this far outside the contact circle")
+    stage_step: float = param(1.2, unit="rad", lo=0.1, hi=1.6, doc="walking around: angle gained per plan, at most")
+    stage_speed: float = param(0.8, unit="m/s", lo=0.05, hi=5.0, doc="walking around: mean mallet speed")
     path_dt: float = param(0.02, unit="s", lo=0.001, hi=0.2, doc="puck path step of this planner")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.speed_max < self.speed_min:
             raise ConfigError("contact.yaml: prepare.t_max > t_min and speed_max >= speed_min are required")
+        if self.mallet_speed_max <= self.mallet_speed_min:
+            raise ConfigError("contact.yaml: prepare.mallet_speed_max > mallet_speed_min is required")
+        if self.hold_x_max <= self.hold_x_min or self.aim_x_max <= self.aim_x_min:
+            raise ConfigError("contact.yaml: prepare.hold_x_max > hold_x_min and aim_x_max > aim_x_min are required")
+        if not self.rest_speed_scales:
+            raise ConfigError("contact.yaml: prepare.rest_speed_scales needs at least one factor")
 
 
 @dataclass(frozen=True)
@@ -757,8 +801,110 @@ def prepare_target_velocity(puck_pos: np.ndarray, params: PrepareParams, table: 
     return speed * d / dist
 
 
+class RestSlide:
+    """Where pucks come to rest: a straight free slide with rim bounces (vectorised).
+
+    The fitted free mode is a linear decay, the same in every direction, so a puck
+    slides on a straight line to ``p + G v`` (``G``: the free flow's velocity-to-position
+    gain over a long time) and its velocity falls in proportion to the way left. A
+    slide that reaches a rim is cut there and goes on with the wall mode's velocity map
+    (the model's ``wall_map`` in the rim frame); a rim inside the goal mouth is a goal.
+    Much cheaper than stepping the model (no step size, no covariance), the same
+    numbers for this free mode.
+
+    Args:
+        model: the puck model (its ``free_transition`` and, where it has one, its wall map).
+        table: table geometry (rims, goal mouth).
+        max_bounces: rim bounces followed; a slide still going after them is clipped to the table.
+        slide_time: [s] the free transition taken as "to rest".
+    """
+
+    def __init__(self, model: PuckModel, table: TableGeometry, max_bounces: int, slide_time: float = 60.0) -> None:
+        a, b = model.free_transition(slide_time)
+        self.gain = np.asarray(a, dtype=float)[:2, 2:].copy()
+        self.offset = np.asarray(b, dtype=float)[:2].copy()
+        modes = getattr(model, "modes", None)
+        wall = (np.asarray(modes.wall_map, dtype=float)[2:, 2:] if modes is not None
+                else np.diag([-0.7, 0.8]))  # (v_n, v_t) map; a model without modes: a plain lossy bounce
+        self.centre_x = table.base_offset_x
+        x_lim, y_lim = table.puck_bounds_table()
+        # inward normals n and offsets c of the four rims: n . p - c >= 0 on the table
+        self.normals = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [-1.0, 0.0]])
+        self.offsets = np.array([-y_lim, -y_lim, self.centre_x - x_lim, -(self.centre_x + x_lim)])
+        self.is_end = np.array([False, False, True, True])
+        settings = getattr(model, "settings", None)  # the model's goal mouth: less its post clearance
+        self.mouth = table.goal_half_width - float(getattr(settings, "mouth_clearance", 0.0))
+        rot = np.stack([self.normals, np.stack([-self.normals[:, 1], self.normals[:, 0]], axis=1)], axis=1)
+        self.bounce = np.swapaxes(rot, 1, 2) @ wall[None] @ rot  # (4, 2, 2) base-frame velocity maps
+        self.lo = np.array([self.centre_x - x_lim, -y_lim])
+        self.hi = np.array([self.centre_x + x_lim, y_lim])
+        self.max_bounces = max_bounces
+
+    def rest(self, states: np.ndarray, mallet_pos: np.ndarray | None = None, r_contact: float = 0.0,
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Rest positions (n, 2) [m] and failures (n,) of pucks (n, 4), base frame.
+
+        A failure is a slide into a goal, past the centre line (the prepare task ends
+        there) or, after a bounce, back within ``r_contact`` of a mallet standing at
+        ``mallet_pos`` (n, 2) (where the mallet stops after the push).
+        """
+        s = np.asarray(states, dtype=float).reshape(-1, 4)
+        n = s.shape[0]
+        p, v = s[:, :2].copy(), s[:, 2:].copy()
+        rest = p.copy()
+        fail = np.zeros(n, dtype=bool)
+        going = np.ones(n, dtype=bool)
+        rows = np.arange(n)
+        for bounce in range(self.max_bounces + 1):
+            disp = v @ self.gain.T + self.offset
+            g = p @ self.normals.T - self.offsets  # (n, 4) distance inside each rim
+            rate = disp @ self.normals.T  # change of g over the whole slide
+            with np.errstate(divide="ignore", invalid="ignore"):
+                frac = np.where(rate < -1e-12, np.maximum(g, 0.0) / -rate, np.inf)
+            j = np.argmin(frac, axis=1)
+            f = frac[rows, j]
+            hit = going & (f < 1.0)
+            end = p + np.minimum(f, 1.0)[:, None] * disp
+            if mallet_pos is not None and bounce > 0:
+                fail |= going & (_segment_distance(p, end, mallet_pos) < r_contact - 1e-6)
+            fail |= going & (end[:, 0] > self.centre_x)
+            goal = hit & self.is_end[j] & (np.abs(end[:, 1]) < self.mouth)
+            fail |= goal
+            stop = going & (~hit | goal)
+            rest[stop] = end[stop]
+            going &= ~stop
+            if not going.any():
+                return rest, fail
+            v_hit = v * (1.0 - np.minimum(f, 1.0))[:, None]
+            v = np.where(going[:, None], np.einsum("nij,nj->ni", self.bounce[j], v_hit), v)
+            p = np.where(going[:, None], end, p)
+        # still sliding after max_bounces: the rest of the slide, kept on the table
+        rest[going] = np.clip(p[going] + v[going] @ self.gain.T + self.offset, self.lo, self.hi)
+        return rest, fail
+
+
+def _segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Distance (n,) from points c (n, 2) to the segments a -> b (n, 2)."""
+    ab = b - a
+    den = np.einsum("ni,ni->n", ab, ab)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(den > 0.0, np.einsum("ni,ni->n", c - a, ab) / den, 0.0)
+    closest = a + np.clip(u, 0.0, 1.0)[:, None] * ab
+    return np.linalg.norm(c - closest, axis=1)
+
+
 class PreparePlanner(_Sampled):
-    """PREPARE: bank the puck toward the hit-region centre (sampled contacts, mallet mode).
+    """PREPARE: push the puck so that it comes to rest in the hit region (sampled contacts, mallet mode).
+
+    Each candidate's post-contact puck (mallet mode) is slid to rest (:class:`RestSlide`)
+    at the mean speed and at ``rest_speed_scales`` of it; the cost is the rest's squared
+    distance outside the aim box and to the target, or a failure cost (goal, centre line,
+    back into the stopped mallet) instead, a small pull toward the heuristic
+    :func:`prepare_target_velocity` (which also centres the local contact angles), the
+    velocity variance and the wait. A puck already coming to rest inside the hold box
+    is left alone (no plan), so is one whose own slide costs no more than the best push,
+    and a contact the mallet would reach only by running
+    through the puck (straight approach against the contact normal) is not feasible.
 
     Args:
         model: puck model.
@@ -780,13 +926,53 @@ class PreparePlanner(_Sampled):
         self._full = np.linspace(-math.pi, math.pi, params.n_angles, endpoint=False)
         self._local = (np.linspace(-params.local_spread, params.local_spread, params.n_local)
                        if params.n_local > 1 else np.zeros(params.n_local))
-        self._speeds = np.linspace(0.0, params.mallet_speed_max, params.n_speeds + 1)[1:]
+        self._speeds = np.geomspace(params.mallet_speed_min, params.mallet_speed_max, params.n_speeds)
+        self._slide = RestSlide(model, table, params.max_bounces)
+        self._scales = np.asarray(params.rest_speed_scales, dtype=float)
+
+    def resting_in_hold_box(self, mean: np.ndarray) -> bool:
+        """Whether a puck (4,) [m, m/s] slides to rest inside the hold box (then it is left alone)."""
+        p = self.params
+        rest, fail = self._slide.rest(np.asarray(mean, dtype=float).reshape(1, 4))
+        x, y = rest[0]
+        return bool(not fail[0] and p.hold_x_min <= x <= p.hold_x_max and abs(y) <= p.hold_y_abs_max)
+
+    def rest_cost(self, pucks: np.ndarray, mallet_pos: np.ndarray | None = None) -> np.ndarray:
+        """Cost (n,) of pucks (n, 4) sliding to rest (post-contact: pushed by a mallet stopping at (n, 2)).
+
+        Per speed factor: ``w_fail`` for a failed slide, else the weighted squared
+        distances of the rest outside the aim box and to the target; averaged over the
+        factors.
+        """
+        p = self.params
+        n, k = pucks.shape[0], self._scales.size
+        s = np.repeat(pucks, k, axis=0)
+        s[:, 2:] *= np.tile(self._scales, n)[:, None]
+        mallets = None if mallet_pos is None else np.repeat(mallet_pos, k, axis=0)
+        rest, fail = self._slide.rest(s, mallets, self.r_contact)
+        out_x = np.maximum(p.aim_x_min - rest[:, 0], 0.0) + np.maximum(rest[:, 0] - p.aim_x_max, 0.0)
+        out_y = np.maximum(np.abs(rest[:, 1]) - p.aim_y_abs_max, 0.0)
+        d_target = rest - np.array([p.target_x, p.target_y])
+        c = np.where(fail, p.w_fail, p.w_rest * (out_x**2 + out_y**2)
+                     + p.w_target * np.einsum("ni,ni->n", d_target, d_target))
+        return c.reshape(n, k).mean(axis=1)
+
+    def _clear_approach(self, mallet_now: np.ndarray, pos: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """Contacts (n,) whose straight approach from the mallet does not run through the puck."""
+        d = pos - mallet_now[None]
+        dist = np.linalg.norm(d, axis=1)
+        n = np.stack([np.cos(normals), np.sin(normals)], axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos = np.einsum("ni,ni->n", d, n) / dist
+        return (dist <= self.common.reach_slack) | (cos >= self.params.approach_cos_min)
 
     def _plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan:
         why = self._check(belief, mallet, t)
         if why:
             return ContactPlan.invalid(self.mode, t, why)
         p = self.params
+        if self.resting_in_hold_box(np.asarray(belief.mean, dtype=float)):
+            return ContactPlan.invalid(self.mode, t, "puck comes to rest in the hit region: left alone")
         mallet_now = np.asarray(mallet.pos, dtype=float).reshape(2)
         mallet_vel = np.asarray(mallet.vel, dtype=float).reshape(2)
         path = self._path(belief, t + p.t_max, self._committed_time(t))
@@ -795,7 +981,8 @@ class PreparePlanner(_Sampled):
                           p.n_times, mallet_now)
         if idx.size == 0:
             return ContactPlan.invalid(self.mode, t, "puck unreachable in our half within the window")
-        best: tuple[float, int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        # best candidate with a clear straight approach, and best of all (reached by walking around)
+        best: list[_PrepareChoice | None] = [None, None]
         for k in idx:
             s = path.states[k]
             v_star = prepare_target_velocity(s[:2], p, self.table)
@@ -807,24 +994,88 @@ class PreparePlanner(_Sampled):
             puck = np.repeat(s[None], a.size, axis=0)
             pos, mean, cov, touches = self._evaluate(puck, a, vel)
             ahead = float(path.t[k] - t)
-            feasible = (touches & self.box.contains(pos)
+            feasible = (touches & self.box.contains(pos) & (pos[:, 0] <= p.mallet_x_max)
                         & self._reachable(mallet_now, pos, np.full(a.size, ahead), vel, mallet_vel)
                         & self._speed_ok(pos, vel))
-            err = mean[:, 2:] - v_star[None]
-            cost = (np.einsum("ni,ni->n", err, err) + p.w_var * (cov[:, 2, 2] + cov[:, 3, 3])
-                    + p.w_late * ahead)
-            b = self._choose(cost, feasible)
-            if b is not None and (best is None or cost[b] < best[0]):
-                best = (float(cost[b]), int(k), b, a, pos, vel, mean[b, 2:].copy())
-                best_v_star = v_star
-        if best is None:
+            cost = np.full(a.size, np.inf)
+            f = np.flatnonzero(feasible)
+            if f.size:
+                err = mean[f, 2:] - v_star[None]
+                cost[f] = (self.rest_cost(mean[f], pos[f]) + p.w_vel * np.einsum("ni,ni->n", err, err)
+                           + p.w_var * (cov[f, 2, 2] + cov[f, 3, 3]) + p.w_late * ahead)
+            clear = self._clear_approach(mallet_now, pos, a)
+            for slot, ok in enumerate((feasible & clear, feasible)):
+                b = self._choose(cost, ok)
+                held = best[slot]
+                if b is not None and (held is None or cost[b] < held.cost):
+                    best[slot] = _PrepareChoice(float(cost[b]), int(k), float(a[b]), pos[b].copy(), vel[b].copy(),
+                                                mean[b, 2:].copy(), v_star)
+        clear_best, any_best = best
+        if any_best is None:
             return ContactPlan.invalid(self.mode, t, "no feasible prepare contact")
-        c, k, b, a, pos, vel, after = best
+        c_none = float(self.rest_cost(np.asarray(belief.mean, dtype=float).reshape(1, 4))[0])
+        if clear_best is not None and clear_best.cost <= any_best.cost + p.stage_gain:
+            if clear_best.cost >= c_none:
+                return ContactPlan.invalid(
+                    self.mode, t, f"no push beats the puck's own slide (cost {clear_best.cost:.2f} >= {c_none:.2f})")
+            ch = clear_best
+            return ContactPlan(
+                mode=self.mode, valid=True, t_contact=float(path.t[ch.k]), mallet_pos=ch.mallet_pos,
+                mallet_vel=ch.mallet_vel, puck_pos=path.states[ch.k, :2].copy(), angle=ch.angle, p_goal=0.0,
+                expected_speed=0.0, puck_vel_after=ch.puck_vel_after, score=ch.cost,
+                reason=f"prepare at {path.t[ch.k] - t:.2f} s, puck after ({ch.puck_vel_after[0]:.2f}, "
+                       f"{ch.puck_vel_after[1]:.2f}) m/s (heuristic ({ch.v_star[0]:.2f}, {ch.v_star[1]:.2f}))")
+        if any_best.cost >= c_none:
+            return ContactPlan.invalid(
+                self.mode, t, f"no push beats the puck's own slide (cost {any_best.cost:.2f} >= {c_none:.2f})")
+        return self._walk_around(path.states[any_best.k], mallet_now, any_best, t)
+
+    def _walk_around(self, puck: np.ndarray, mallet_now: np.ndarray, choice: _PrepareChoice,
+                     t: float) -> ContactPlan:
+        """A move (mallet at rest, no contact) around the puck toward the blocked contact of ``choice``.
+
+        The mallet goes along the circle ``stage_clearance`` outside the contact circle,
+        at most ``stage_step`` per plan, the way round that stays in the mallet box,
+        toward the point behind the contact (on its normal), from which the approach is
+        straight; replanned every tick, so the mallet walks on until the contact is clear.
+        """
+        p = self.params
+        radius = self.r_contact + p.stage_clearance
+        rel = mallet_now - puck[:2]
+        phi_m = math.atan2(rel[1], rel[0])
+        phi_s = choice.angle + math.pi  # behind the contact: puck - radius * normal
+        gap = float(_angle_wrap(np.array(phi_s - phi_m)))
+        best: tuple[float, np.ndarray] | None = None
+        for arc in (gap, gap - math.copysign(2.0 * math.pi, gap)):  # the short way round, then the long
+            step = float(np.clip(arc, -p.stage_step, p.stage_step))
+            phis = phi_m + np.linspace(0.0, step, 7)
+            pts = puck[None, :2] + radius * np.stack([np.cos(phis), np.sin(phis)], axis=1)
+            if bool(np.all(self.box.contains(pts))) and bool(np.all(pts[:, 0] <= p.mallet_x_max)):
+                if best is None or abs(arc) < best[0]:
+                    best = (abs(arc), pts[-1])
+        if best is None:
+            return ContactPlan.invalid(self.mode, t, "no way round the puck to the blocked prepare contact")
+        target = best[1]
+        ahead = max(p.t_min, float(np.linalg.norm(target - mallet_now)) / p.stage_speed)
         return ContactPlan(
-            mode=self.mode, valid=True, t_contact=float(path.t[k]), mallet_pos=pos[b].copy(),
-            mallet_vel=vel[b].copy(), puck_pos=path.states[k, :2].copy(), angle=float(a[b]), p_goal=0.0,
-            expected_speed=0.0, puck_vel_after=after, score=c,
-            reason=f"prepare at {path.t[k] - t:.2f} s toward ({best_v_star[0]:.2f}, {best_v_star[1]:.2f}) m/s")
+            mode=self.mode, valid=True, t_contact=t + ahead, mallet_pos=target.copy(), mallet_vel=np.zeros(2),
+            puck_pos=puck[:2].copy(), angle=choice.angle, p_goal=0.0, expected_speed=0.0,
+            puck_vel_after=puck[2:].copy(), score=choice.cost,
+            reason=f"prepare: round the puck to a contact at {math.degrees(choice.angle):.0f} deg "
+                   f"({best[0]:.2f} rad to go)")
+
+
+@dataclass(frozen=True)
+class _PrepareChoice:
+    """One prepare candidate: cost, path index, contact normal [rad], mallet state and puck velocity after."""
+
+    cost: float
+    k: int
+    angle: float
+    mallet_pos: np.ndarray
+    mallet_vel: np.ndarray
+    puck_vel_after: np.ndarray
+    v_star: np.ndarray
 
 
 # ----------------------------------------------------------------------------- dispatch

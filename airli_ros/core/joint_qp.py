@@ -73,6 +73,10 @@ class JointQpConfig:
 
     dt: float = param(0.02, unit="s", lo=0.001, hi=0.2, doc="step to the commanded state")
     theta: float = param(0.5, lo=0.5, hi=1.0, doc="weight of x in the step's mean velocity")
+    lead: float = param(
+        0.0, unit="s", lo=0.0, hi=0.2,
+        doc="the planned step starts this long after the tick (0: at the tick)",
+    )
     w_pos_xy: float = param(1.0, lo=0.0, doc="xy position tracking (residual in m/s)")
     w_vel_xy: float = param(0.3, lo=0.0, doc="xy velocity tracking")
     w_pos_z: float = param(1.0, lo=0.0, doc="EE height hold (residual in m/s)")
@@ -579,7 +583,7 @@ class JointQpStatus(StrEnum):
 
 @dataclass(frozen=True)
 class JointCommandOut:
-    """Joint command for ``t_target`` (= t + dt).
+    """Joint command for ``t_target`` (= t + lead + dt), from the state at ``t_start``.
 
     Attributes:
         q_cmd: (7,) [rad]; dq_cmd: (7,) [rad/s]; both within 0.95 of the limits.
@@ -597,6 +601,7 @@ class JointCommandOut:
     valid: bool
     solution: QpSolution | None
     slack_hard: float = 0.0
+    t_start: float = math.nan  # [s] start of the planned step (t + lead; the command's stamp)
 
 
 class JointQpController:
@@ -632,9 +637,11 @@ class JointQpController:
     ) -> tuple[np.ndarray, np.ndarray]:
         """The (q, dq) the step starts from.
 
-        The previous command when it is for (about) now and the measurement agrees with
-        it: the low-level controller interpolates from its own desired state, so planning
-        from it keeps consecutive commands consistent. A tick off its slot by
+        ``t`` is the step's start (the tick plus ``lead``). The previous command when it
+        is for (about) then and the measurement agrees with it: the low-level controller
+        interpolates from its own desired state, so planning from it keeps consecutive
+        commands consistent (with a lead of one period the previous command is the end
+        of the one in flight, where this one is queued). A tick off its slot by
         ``t - t_cmd`` starts from the command moved on at its velocity by that much: a
         tick that comes early would otherwise ask for more than one step of motion in
         one step. Otherwise the measurement: an arm this far from its last command did
@@ -659,7 +666,7 @@ class JointQpController:
     def step(
         self, q: np.ndarray, dq: np.ndarray, ref: MalletRef | None, t: float
     ) -> JointCommandOut:
-        """Joint command for t + dt. Never raises.
+        """Joint command for t + lead + dt, from the state at t + lead. Never raises.
 
         Args:
             q: measured joint positions (7,) [rad].
@@ -668,6 +675,7 @@ class JointQpController:
             t: current time [s].
         """
         cfg = self.config
+        t = t + cfg.lead  # from here on: the start of the planned step
         t_target = (t if math.isfinite(t) else (self._t_cmd or 0.0)) + cfg.dt
         q_a = _vec7(q)
         dq_a = _vec7(dq)
@@ -708,7 +716,7 @@ class JointQpController:
         self._q_cmd = q_cmd.copy()
         self._t_cmd = t_target
         self.counters[status.value] += 1
-        return JointCommandOut(q_cmd, dq_cmd, t_target, status, True, sol, slack)
+        return JointCommandOut(q_cmd, dq_cmd, t_target, status, True, sol, slack, t)
 
     def _exact_values(self, q_next: np.ndarray) -> dict[str, float]:
         arm = self.kin.forward(q_next)
@@ -783,13 +791,15 @@ class JointQpController:
                 JointQpStatus.BAD_JOINT_STATE,
                 False,
                 None,
+                t_start=t_target - self.config.dt,
             )
         x = brake_velocity(self._q_cmd, self._dq_cmd, self.kin.robot, self.config)
         step = self.config.dt * (self.config.theta * x + (1.0 - self.config.theta) * self._dq_cmd)
         dq_cmd = np.clip(x, -self._dq_lim, self._dq_lim)
         q_cmd = np.clip(self._q_cmd + step, -self._q_lim, self._q_lim)
         self._q_cmd, self._dq_cmd, self._t_cmd = q_cmd.copy(), dq_cmd.copy(), t_target
-        return JointCommandOut(q_cmd, dq_cmd, t_target, JointQpStatus.BAD_JOINT_STATE, True, None)
+        return JointCommandOut(q_cmd, dq_cmd, t_target, JointQpStatus.BAD_JOINT_STATE, True, None,
+                               t_start=t_target - self.config.dt)
 
 
 def _vec7(x: object) -> np.ndarray | None:

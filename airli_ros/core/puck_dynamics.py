@@ -33,7 +33,7 @@ Nothing here raises inside a step or rollout; construction and file loading rais
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from pathlib import Path
@@ -455,6 +455,37 @@ class _Prop:
     wall_pre_cov: np.ndarray | None = None  # [N, 4, 4] covariance just before it
 
 
+@dataclass
+class _One:
+    """Outcome of one filter step of one mean and covariance (internal; see ``_Prop``)."""
+
+    mean: np.ndarray  # (4,)
+    cov: np.ndarray  # (4, 4)
+    jac: np.ndarray  # (4, 4)
+    mode: Mode
+    wall_tau: float = math.nan  # [s] time of the last rim contact in the step (nan if none)
+    wall_normal: np.ndarray | None = None  # (2,) its inward normal
+    wall_pre: np.ndarray | None = None  # (4,) the state just before it
+    wall_pre_cov: np.ndarray | None = None  # (4, 4) the covariance just before it
+
+    @classmethod
+    def of(cls, prop: _Prop) -> _One:
+        """Row 0 of a batch outcome with covariance and Jacobian."""
+        return cls(mean=prop.s[0], cov=cast(np.ndarray, prop.cov)[0],
+                   jac=cast(np.ndarray, prop.jac)[0], mode=Mode(int(prop.mode[0])),
+                   wall_tau=float(prop.wall_tau[0]), wall_normal=prop.wall_normal[0],
+                   wall_pre=prop.wall_pre[0], wall_pre_cov=cast(np.ndarray, prop.wall_pre_cov)[0])
+
+
+def _horner(coef: list[float], t: float) -> tuple[float, float]:
+    """Value and derivative at t of the polynomial sum_k coef[k] t^k."""
+    val, der = coef[-1], 0.0
+    for a in coef[-2::-1]:
+        der = der * t + val
+        val = val * t + a
+    return val, der
+
+
 class PiecewiseLinearPuckModel:
     """Piecewise-linear Gaussian puck model on a :class:`ModeParams` (see module doc).
 
@@ -501,6 +532,25 @@ class PiecewiseLinearPuckModel:
         self._planes = [(float(n[0]), float(n[1]), float(c))
                         for n, c in zip(self._normals, self._offsets, strict=True)]
         self._centre_x = float(centre[0])
+        self._centre_y = float(centre[1])
+        # for _step_one: the flow's series as one matrix, the noise integral as a
+        # polynomial in (tau, speed^2), and each rim's wall-frame matrices in the base frame
+        self._gpow_flat = self._gpow.reshape(_TAYLOR_TERMS, 25)
+        self._gpow_state, self._gpow_aff = self._gpow[:, :, :4].copy(), self._gpow[:, :, 4].copy()
+        self._kpow = np.arange(_TAYLOR_TERMS)
+        self._gen_aff = gen[:4, 4].copy()
+        self._qd_poly = np.stack([
+            c / f for q in (modes.free_noise0, modes.free_noise1)
+            for c, f in zip(self._q_terms(q), (1.0, 2.0, 6.0), strict=True)]).reshape(6, 16)
+        rims = _frames(self._normals)
+        rims_t = np.swapaxes(rims, -1, -2)
+        self._rim_map = rims_t @ modes.wall_map[None] @ rims  # [4, 4, 4], as _wall_jump's
+        self._rim_noise0 = rims_t @ modes.wall_noise0[None] @ rims
+        self._rim_noise1 = rims_t @ modes.wall_noise1[None] @ rims
+        self._rim_grad = np.concatenate([self._normals, np.zeros((4, 2))], axis=1)
+        self._end_rim = [bool(e) for e in self._end]
+        eye = np.eye(4) * _EPS_DIFF
+        self._fd_steps = np.concatenate([np.zeros((1, 4)), eye, -eye])  # as _mallet_jump's
 
     # ---- flow helpers
     def _derivs(self, s: np.ndarray) -> np.ndarray:
@@ -532,14 +582,18 @@ class PiecewiseLinearPuckModel:
         """[N, 4] ds/dt of the free flow."""
         return s @ self._gen4.T + self.modes.free_generator[:4, 4]
 
+    def _q_terms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Coefficients (of tau, tau^2 / 2, tau^3 / 6) of the noise integral of density q."""
+        g, g2 = self._gen4, self._gen4_sq
+        gq = g @ q
+        return q, gq + np.swapaxes(gq, -1, -2), g2 @ q + 2.0 * gq @ g.T + q @ g2.T
+
     def _q_discrete(self, tau: np.ndarray, speed2: np.ndarray) -> np.ndarray:
         """[N, 4, 4] integrated process noise over tau (third order in tau)."""
         q = self.modes.free_noise0[None] + speed2[:, None, None] * self.modes.free_noise1[None]
-        g, g2 = self._gen4, self._gen4_sq
-        gq = g @ q
+        first, second, third = self._q_terms(q)
         t = tau[:, None, None]
-        third = g2 @ q + 2.0 * gq @ g.T + q @ g2.T
-        return q * t + (gq + np.swapaxes(gq, -1, -2)) * t**2 / 2.0 + third * t**3 / 6.0
+        return first * t + second * t**2 / 2.0 + third * t**3 / 6.0
 
     # ---- times of impact
     def _toi_planes(
@@ -748,13 +802,15 @@ class PiecewiseLinearPuckModel:
             quiet &= crossed | (np.abs(s[:, 0] - line_x) > reach)
         return quiet
 
-    def _quiet_one(self, s: np.ndarray, h: float, mal: np.ndarray | None) -> bool:
-        """:meth:`_quiet` for one state at the start of a step, in scalar arithmetic.
+    def _quiet_one(
+        self, s: Sequence[float], h: float, mal: Sequence[float] | None
+    ) -> bool:
+        """:meth:`_quiet` for one state (x, y, vx, vy) and mallet now, in scalar arithmetic.
 
         Same test (no line); a filter calls it at every sample, where numpy's per-call
         overhead on (1, 4) arrays would dominate.
         """
-        x, y, vx, vy = (float(v) for v in s)
+        x, y, vx, vy = s
         gen = self._gen_rows
         ax = gen[0][0] * x + gen[0][1] * y + gen[0][2] * vx + gen[0][3] * vy + gen[0][4]
         ay = gen[1][0] * x + gen[1][1] * y + gen[1][2] * vx + gen[1][3] * vy + gen[1][4]
@@ -764,15 +820,223 @@ class PiecewiseLinearPuckModel:
         quiet = in_goal or all(nx * x + ny * y - c + min(nx * vx + ny * vy, 0.0) * hm > curve
                                for nx, ny, c in self._planes)
         if quiet and mal is not None:
-            m = mal.reshape(4)
-            dx, dy = x - float(m[0]), y - float(m[1])
-            ux, uy = vx - float(m[2]), vy - float(m[3])
+            mx, my, mvx, mvy = mal
+            dx, dy = x - mx, y - my
+            ux, uy = vx - mvx, vy - mvy
             du, uu = dx * ux + dy * uy, ux * ux + uy * uy
             t_min = min(max(-du / uu, 0.0), h) if uu > 0.0 else 0.0
             closest = math.sqrt(max(dx * dx + dy * dy + t_min * (2.0 * du + t_min * uu), 0.0))
             margin = curve + (_REACH_MARGIN - 1.0) * h * math.sqrt(uu)
             quiet = closest - self._contact_dist > margin
         return quiet
+
+    # ---- one step for one state (what a filter runs at every sample)
+    def _flow_one(self, tau: float) -> np.ndarray:
+        """(5, 5) exp(G tau) for one time: :meth:`_phi`, uncached."""
+        return (tau ** self._kpow @ self._gpow_flat).reshape(5, 5)
+
+    def _q_one(self, tau: float, speed2: float) -> np.ndarray:
+        """(4, 4) :meth:`_q_discrete` for one time and squared speed."""
+        t2 = tau * tau
+        t3 = t2 * tau
+        return (np.array([tau, t2, t3, speed2 * tau, speed2 * t2, speed2 * t3])
+                @ self._qd_poly).reshape(4, 4)
+
+    def _toi_rims_one(self, d: list[list[float]], horizon: float) -> list[float]:
+        """:meth:`_toi_planes` on the four rims for one state, in scalar arithmetic.
+
+        With the rules :meth:`_propagate` adds: no end-rim contact inside the goal
+        mouth, none at all once the puck is in a goal.
+
+        Args:
+            d: the state's flow coefficients (``_derivs`` of it, K x 5).
+            horizon: [s] the rest of the sub-step (times up to 1.5 x it are refined).
+
+        Returns:
+            Four times of impact [s], inf where none.
+        """
+        x, y, vx, vy = d[0][:4]
+        if abs(x - self._centre_x) > self._x_out:
+            return [math.inf] * 4
+        ax, ay = d[1][2], d[1][3]
+        out = []
+        for (nx, ny, c), end in zip(self._planes, self._end_rim, strict=True):
+            f0 = nx * x + ny * y - c
+            f1 = nx * vx + ny * vy
+            if f0 <= 0.0:  # past the plane: now if moving out, never if moving in
+                tau = 0.0 if f1 < 0.0 else math.inf
+            else:
+                f2 = nx * ax + ny * ay
+                disc = f1 * f1 - 2.0 * f2 * f0
+                denom = -f1 + math.sqrt(max(disc, 0.0))
+                tau = 2.0 * f0 / denom if disc >= 0.0 and denom > 0.0 else math.inf
+            if 0.0 < tau <= _REFINE_MARGIN * horizon:
+                gap = [nx * dk[0] + ny * dk[1] for dk in d]  # n . p(t) - c as a series
+                gap[0] = f0
+                for _ in range(self.settings.toi_newton_iterations):
+                    g, g_dot = _horner(gap, tau)
+                    if g_dot < 0.0:
+                        tau = max(tau - g / g_dot, 0.0)
+            if end and tau <= horizon:
+                y_hit = _horner([dk[1] for dk in d], tau)[0]
+                if abs(y_hit - self._centre_y) <= self._mouth:
+                    tau = math.inf
+            out.append(tau)
+        return out
+
+    def _toi_mallet_one(
+        self, d: list[list[float]], mal: Sequence[float], horizon: float
+    ) -> float:
+        """:meth:`_toi_mallet` for one state and the mallet (x, y, vx, vy) now, scalar."""
+        x, y, vx, vy = d[0][:4]
+        mx, my, mvx, mvy = mal
+        rx, ry, ux, uy = x - mx, y - my, vx - mvx, vy - mvy
+        b = 2.0 * (rx * ux + ry * uy)
+        c = rx * rx + ry * ry - self._contact_dist**2
+        if c <= 0.0:  # touching: now if closing, never if separating
+            return 0.0 if b < 0.0 else math.inf
+        a = ux * ux + uy * uy
+        disc = b * b - 4.0 * a * c
+        denom = -b + math.sqrt(max(disc, 0.0))
+        tau = 2.0 * c / denom if disc >= 0.0 and b < 0.0 and denom > 0.0 else math.inf
+        if 0.0 < tau <= _REFINE_MARGIN * horizon:
+            px_series, py_series = [dk[0] for dk in d], [dk[1] for dk in d]
+            for _ in range(self.settings.toi_newton_iterations):
+                px, px_dot = _horner(px_series, tau)
+                py, py_dot = _horner(py_series, tau)
+                qx, qy = px - mx - mvx * tau, py - my - mvy * tau
+                dist = math.sqrt(qx * qx + qy * qy)
+                if dist > 0.0:
+                    h_dot = qx / dist * (px_dot - mvx) + qy / dist * (py_dot - mvy)
+                    if h_dot < 0.0:
+                        tau = max(tau - (dist - self._contact_dist) / h_dot, 0.0)
+        return tau
+
+    def _rim_jump_one(self, s: np.ndarray, rim: int) -> tuple[np.ndarray, ...]:
+        """:meth:`_wall_jump` for one state at rim ``rim``, its frame matrices precomputed."""
+        m = self._rim_map[rim]
+        s_post = m @ s
+        f_pre = self._gen4 @ s + self._gen_aff
+        f_post = self._gen4 @ s_post + self._gen_aff
+        grad = self._rim_grad[rim]
+        den = float(grad @ f_pre)
+        # saltation: the map plus the term of the contact time moving with the state
+        salt = m + (f_post - m @ f_pre)[:, None] * grad / den if abs(den) > _GRAZING else m
+        speed2 = float(s[2:] @ s[2:])
+        return s_post, salt, self._rim_noise0[rim] + speed2 * self._rim_noise1[rim]
+
+    def _mallet_jump_one(self, s: np.ndarray, mal: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`_mallet_jump` for one state: the same map, central differences and
+        saltation, the nine evaluations of the map in one call."""
+        post = self._mallet_map(s + self._fd_steps, np.repeat(mal[None], 9, axis=0))
+        s_post = post[0]
+        k_mat = (post[1:5] - post[5:]).T / (2.0 * _EPS_DIFF)  # columns = perturbed coordinate
+        vm = mal[2:]
+        k_pos = k_mat[:, :2].copy()
+        k_pos[0, 0] -= 1.0
+        k_pos[1, 1] -= 1.0
+        j_t = -(k_pos @ vm)
+        qx, qy = float(s[0] - mal[0]), float(s[1] - mal[1])
+        dist = math.sqrt(qx * qx + qy * qy)
+        nx, ny = (qx / dist, qy / dist) if dist > 0.0 else (1.0, 0.0)
+        grad = np.array([nx, ny, 0.0, 0.0])
+        f_pre = self._gen4 @ s + self._gen_aff
+        f_post = self._gen4 @ s_post + self._gen_aff
+        u = s[2:] - vm
+        den = nx * float(u[0]) + ny * float(u[1])
+        salt = k_mat
+        if abs(den) > _GRAZING:
+            salt = k_mat + (f_post - k_mat @ f_pre - j_t)[:, None] * grad / den
+        rot = np.array([[nx, ny, 0.0, 0.0], [-ny, nx, 0.0, 0.0],
+                        [0.0, 0.0, nx, ny], [0.0, 0.0, -ny, nx]])  # as _frames
+        speed2 = float(u @ u)
+        noise_c = self.modes.mallet_noise0 + speed2 * self.modes.mallet_noise1
+        return s_post, salt, rot.T @ noise_c @ rot
+
+    def _step_one(
+        self, s0: np.ndarray, p0: np.ndarray, dt: float, mallet: np.ndarray | None
+    ) -> _One:
+        """:meth:`_propagate` of one mean and covariance, with Jacobian, in scalar arithmetic.
+
+        What :meth:`step` runs when a step may meet a rim or the mallet: the batch
+        engine's sub-steps, quiet test, times of impact, event order and contact maps
+        (no line, no sampling), on floats and 4 x 4 arrays, where numpy's per-call
+        overhead on (1, ...) arrays would dominate. Equal to the batch engine to
+        rounding; after a mallet contact the covariance and Jacobian only to ~1e-9
+        relative, the rounding noise of the contact map's central differences.
+
+        Args:
+            s0: (4,) finite state.
+            p0: (4, 4) covariance.
+            dt: [s] finite step, > 0.
+            mallet: (4,) finite mallet (x, y, vx, vy) at the start of the step, or None.
+        """
+        cfg = self.settings
+        s, p, jac = np.array(s0, dtype=float), np.array(p0, dtype=float), np.eye(4)
+        out = _One(mean=s, cov=p, jac=jac, mode=Mode.FREE)
+        mal = None if mallet is None else [float(v) for v in mallet]  # None after its contact
+        n_sub = max(1, math.ceil(dt / cfg.max_substep - 1e-9))
+        h = dt / n_sub
+        for i_sub in range(n_sub):
+            elapsed, rest = i_sub * h, h
+            s_list = s.tolist()
+            mal_now = None if mal is None else [
+                mal[0] + mal[2] * elapsed, mal[1] + mal[3] * elapsed, mal[2], mal[3]]
+            if self._quiet_one(s_list, h, mal_now):
+                # no contact can happen within h: one cached linear step
+                phi5, qd0, qd1 = self._free_mats(h)
+                phi = phi5[:4, :4]
+                jac = phi @ jac
+                p = phi @ p @ phi.T + qd0 + (s_list[2] * s_list[2] + s_list[3] * s_list[3]) * qd1
+                p = 0.5 * (p + p.T)
+                s = phi @ s + phi5[:4, 4]
+                continue
+            for it in range(cfg.max_events_per_step + 1):
+                # free flow to the first contact (rims 0-3, mallet 4) or the sub-step's end
+                d = self._gpow_state @ s + self._gpow_aff  # [K, 5], _derivs of s
+                event, tau = -1, math.inf
+                if it < cfg.max_events_per_step:
+                    dl = d.tolist()
+                    taus = self._toi_rims_one(dl, rest)
+                    if mal is not None:
+                        mal_now = [mal[0] + mal[2] * elapsed, mal[1] + mal[3] * elapsed,
+                                   mal[2], mal[3]]
+                        taus.append(self._toi_mallet_one(dl, mal_now, rest))
+                    for k, t_k in enumerate(taus):  # the first of the earliest, as argmin
+                        if t_k < tau:
+                            event, tau = k, t_k
+                if not tau <= rest:
+                    event, tau = -1, rest
+                phi5 = self._flow_one(tau)
+                phi = phi5[:4, :4]
+                jac = phi @ jac
+                p = phi @ p @ phi.T + self._q_one(tau, float(s[2:] @ s[2:]))
+                p = 0.5 * (p + p.T)
+                s = phi @ s + phi5[:4, 4]
+                elapsed += tau
+                rest -= tau
+                if event < 0:
+                    break
+                # the contact map
+                if event < 4:
+                    out.wall_tau, out.wall_normal = elapsed, self._normals[event].copy()
+                    out.wall_pre, out.wall_pre_cov = s, p
+                    s_post, salt, noise = self._rim_jump_one(s, event)
+                    out.mode = max(out.mode, Mode.WALL)
+                else:
+                    m = cast(list[float], mal)  # event 4 is there only with a mallet
+                    mal_hit = np.array([m[0] + m[2] * elapsed, m[1] + m[3] * elapsed, m[2], m[3]])
+                    s_post, salt, noise = self._mallet_jump_one(s, mal_hit)
+                    mal = None
+                    out.mode = Mode.MALLET
+                jac = salt @ jac
+                p = salt @ p @ salt.T + noise
+                p = 0.5 * (p + p.T)
+                s = s_post
+                if not rest > 0.0:
+                    break
+        out.mean, out.cov, out.jac = s, p, jac
+        return out
 
     # ---- one step for a batch
     def _propagate(
@@ -958,28 +1222,39 @@ class PiecewiseLinearPuckModel:
         Returns:
             The predicted mean, covariance, mode and the step's Jacobian.
         """
-        s = np.asarray(mean, dtype=float).reshape(1, 4)
-        p = np.asarray(cov, dtype=float).reshape(1, 4, 4)
-        mal = None if mallet is None else mallet.as_vector()[None]
+        s = np.asarray(mean, dtype=float).reshape(4)
+        p = np.asarray(cov, dtype=float).reshape(4, 4)
+        mal = None if mallet is None else mallet.as_vector()
         dt = float(dt)
-        if 0.0 < dt <= self.settings.max_substep and self._quiet_one(s[0], dt, mal):
+        s_list = s.tolist()
+        mal_list = None if mal is None else mal.tolist()
+        if 0.0 < dt <= self.settings.max_substep and self._quiet_one(s_list, dt, mal_list):
             phi5, qd0, qd1 = self._free_mats(dt)
             phi = phi5[:4, :4]
-            v = s[0, 2:]
-            p_new = phi @ p[0] @ phi.T + qd0 + float(v @ v) * qd1
-            m_new, p_new = phi @ s[0] + phi5[:4, 4], 0.5 * (p_new + p_new.T)
+            v = s[2:]
+            p_new = phi @ p @ phi.T + qd0 + float(v @ v) * qd1
+            m_new, p_new = phi @ s + phi5[:4, 4], 0.5 * (p_new + p_new.T)
             if mix_contacts:
                 m_new, p_new = self._mix_ahead(m_new, p_new)
             return StepResult(mean=m_new, cov=p_new, mode=Mode.FREE, jacobian=phi.copy())
-        out = self._propagate(s, dt, mallet=mal, cov=p, want_jac=True)
-        m_new, p_new = out.s[0], cast(np.ndarray, out.cov)[0]
+        finite = math.isfinite(dt) and all(map(math.isfinite, s_list)) and (
+            mal_list is None or all(map(math.isfinite, mal_list)))
+        if finite and dt > 0.0:
+            out = self._step_one(s, p, dt, mal)
+        else:  # the batch engine's answer to odd input (and dt <= 0: the input unchanged)
+            out = _One.of(self._propagate(s[None], dt, mallet=None if mal is None else mal[None],
+                                          cov=p[None], want_jac=True))
+        return self._step_result(out, dt, mix_contacts)
+
+    def _step_result(self, out: _One, dt: float, mix_contacts: bool) -> StepResult:
+        """:meth:`step`'s answer from the mean's branch (mixed as ``mix_contacts`` says)."""
+        m_new, p_new = out.mean, out.cov
         if mix_contacts and dt > 0.0:
-            if np.isfinite(out.wall_tau[0]):
+            if math.isfinite(out.wall_tau):
                 m_new, p_new = self._mix_behind(m_new, p_new, out, dt)
             else:
                 m_new, p_new = self._mix_ahead(m_new, p_new)
-        return StepResult(mean=m_new, cov=p_new, mode=Mode(int(out.mode[0])),
-                          jacobian=cast(np.ndarray, out.jac)[0])
+        return StepResult(mean=m_new, cov=p_new, mode=out.mode, jacobian=out.jac)
 
     def _mix_sigma_tau(self, cov: np.ndarray, nrm: np.ndarray, vn: float) -> float:
         return math.sqrt(max(float(nrm @ cov[:2, :2] @ nrm), 0.0)) / abs(vn)
@@ -992,11 +1267,12 @@ class PiecewiseLinearPuckModel:
         cov = (1.0 - p_alt) * c_a + p_alt * c_b + p_alt * (1.0 - p_alt) * np.outer(d, d)
         return mean, _sym(cov)
 
-    def _mix_behind(self, mean: np.ndarray, cov: np.ndarray, out: _Prop,
+    def _mix_behind(self, mean: np.ndarray, cov: np.ndarray, out: _One,
                     dt: float) -> tuple[np.ndarray, np.ndarray]:
         """The mean met a rim late in the step: mix in the branch that has not yet."""
-        tau, nrm, pre = float(out.wall_tau[0]), out.wall_normal[0], out.wall_pre[0]
-        p_pre = cast(np.ndarray, out.wall_pre_cov)[0]
+        tau = out.wall_tau
+        nrm, pre = cast(np.ndarray, out.wall_normal), cast(np.ndarray, out.wall_pre)
+        p_pre = cast(np.ndarray, out.wall_pre_cov)
         vn = float(nrm @ pre[2:])
         rest = dt - tau
         if vn >= 0.0 or rest <= 0.0 or rest > self.settings.max_substep:
@@ -1005,10 +1281,10 @@ class PiecewiseLinearPuckModel:
         p_alt = float(_norm_cdf(-rest / sig)) if sig > 0.0 else 0.0
         if p_alt < self.settings.mix_min_probability:
             return mean, cov
-        phi5, qd0, qd1 = self._free_mats(rest)
+        phi5 = self._flow_one(rest)  # a one-off duration: not for _free_mats' cache
         phi = phi5[:4, :4]
         m_b = phi @ pre + phi5[:4, 4]
-        c_b = phi @ p_pre @ phi.T + qd0 + float(pre[2:] @ pre[2:]) * qd1
+        c_b = phi @ p_pre @ phi.T + self._q_one(rest, float(pre[2:] @ pre[2:]))
         return self._mixture(p_alt, mean, cov, m_b, c_b)
 
     def _mix_ahead(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1035,13 +1311,13 @@ class PiecewiseLinearPuckModel:
                 best, best_p, best_ta = i, p_alt, ta
         if best < 0 or best_p < self.settings.mix_min_probability:
             return mean, cov
-        fwd = self._free_mats(best_ta)[0]
-        back = self._free_mats(-best_ta)[0]
+        fwd = self._flow_one(best_ta)  # one-off durations: not for _free_mats' cache
+        back = self._flow_one(-best_ta)
         s_c = fwd[:4, :4] @ mean + fwd[:4, 4]
         c_c = fwd[:4, :4] @ cov @ fwd[:4, :4].T
-        s_post, salt, noise = self._wall_jump(s_c[None], self._normals[best][None])
-        m_b = back[:4, :4] @ s_post[0] + back[:4, 4]
-        c_b = back[:4, :4] @ (salt[0] @ c_c @ salt[0].T + noise[0]) @ back[:4, :4].T
+        s_post, salt, noise = self._rim_jump_one(s_c, best)
+        m_b = back[:4, :4] @ s_post + back[:4, 4]
+        c_b = back[:4, :4] @ (salt @ c_c @ salt.T + noise) @ back[:4, :4].T
         return self._mixture(best_p, mean, cov, m_b, c_b)
 
     def step_batch(

@@ -193,7 +193,11 @@ class MpcConfig:
     """Mallet MPC parameters (``control.yaml: mpc``)."""
 
     dt: float = param(
-        0.02, unit="s", lo=0.001, hi=0.2, doc="control period; reference is for t + dt"
+        0.02, unit="s", lo=0.001, hi=0.2, doc="control period; reference is for t + lead + dt"
+    )
+    lead: float = param(
+        0.0, unit="s", lo=0.0, hi=0.2,
+        doc="plans start this long after the tick (= joint_qp.lead: where the arm's command in flight ends)",
     )
     n_via: int = param(3, lo=0, hi=12, doc="via-points per candidate")
     n_eval: int = param(20, lo=4, hi=200, doc="evaluation points per candidate")
@@ -496,7 +500,7 @@ class MalletMPC:
     def plan(
         self, mallet_pos: np.ndarray, mallet_vel: np.ndarray, contact: ContactTarget, t: float
     ) -> MpcResult:
-        """One tick toward a contact: sample, score, return the reference for t + dt.
+        """One tick toward a contact: sample, score, return the reference for t + lead + dt.
 
         Never raises: bad inputs, past or too-close contacts and unreachable targets
         give the braking candidate with a status.
@@ -505,10 +509,11 @@ class MalletMPC:
             mallet_pos: measured mallet centre (2,) [m], base frame.
             mallet_vel: measured mallet velocity (2,) [m/s].
             contact: target mallet state and absolute contact time.
-            t: current time [s].
+            t: current time [s] (of the measurement); the plan starts at t + lead.
         """
         cfg = self.config
         start = self._start_state(mallet_pos, mallet_vel, t)
+        t = t + cfg.lead  # from here on: the plan's start
         if start is None:
             return self._bad_input(t)
         p0, v0 = start
@@ -555,10 +560,11 @@ class MalletMPC:
             mallet_pos: measured mallet centre (2,) [m], base frame.
             mallet_vel: measured mallet velocity (2,) [m/s].
             target_pos: point to rest at (2,) [m].
-            t: current time [s].
+            t: current time [s] (of the measurement); the plan starts at t + lead.
         """
         cfg = self.config
         start = self._start_state(mallet_pos, mallet_vel, t)
+        t = t + cfg.lead  # from here on: the plan's start
         if start is None:
             return self._bad_input(t)
         p0, v0 = start
@@ -620,19 +626,36 @@ class MalletMPC:
     def _start_state(
         self, pos: np.ndarray, vel: np.ndarray, t: float
     ) -> tuple[np.ndarray, np.ndarray] | None:
-        """The state to plan from: the last reference when the measurement agrees with it."""
+        """The state to plan from, at ``t + lead``: the executed path's when the measurement
+        at ``t`` agrees with the path at ``t``, else the measurement moved on as the path.
+
+        With a lead the arm's command in flight, planned from the executed path, ends at
+        ``t + lead``: the new plan starts there, where the joint QP starts its step. The
+        path is evaluated at the tick's own time, so a tick that comes late (or early)
+        starts where the mallet is meant to be then; starting from the last reference
+        (due at its slot) would lose the tick's offset of motion, and the joint QP,
+        which moves its own start on by the offset, would see the reference fall behind
+        and back off.
+        """
         p = _vec2(pos)
         v = _vec2(vel)
         if p is None or v is None or _finite_float(t) is None:
             return None
         ref = self._last_ref
+        traj = self._executed
         cfg = self.config
-        if ref is not None and not ref.brake and abs(ref.t - t) <= 0.5 * cfg.dt:
+        t0 = t + cfg.lead
+        if ref is not None and traj is not None and not ref.brake and abs(ref.t - t0) <= 0.5 * cfg.dt:
+            p_now, v_now, _ = self._state_at(traj, t)
+            p_plan, v_plan, _ = self._state_at(traj, t0)
             if (
-                float(np.linalg.norm(ref.pos - p)) <= cfg.start_tol_pos
-                and float(np.linalg.norm(ref.vel - v)) <= cfg.start_tol_vel
+                float(np.linalg.norm(p_now - p)) <= cfg.start_tol_pos
+                and float(np.linalg.norm(v_now - v)) <= cfg.start_tol_vel
             ):
-                return ref.pos.copy(), ref.vel.copy()
+                return p_plan, v_plan
+            # the arm is off the path (a hard stroke it lags): the measurement, moved on
+            # as the path moves on to the plan's start
+            return p + (p_plan - p_now), v + (v_plan - v_now)
         return p, v
 
     def _shifted_vias(self, prev: _Trajectory, t: float, T: float) -> np.ndarray:
@@ -912,7 +935,8 @@ class MalletMPC:
         a braking path holds its end point.
         """
         if t_abs <= traj.t_end:
-            P, V, A = self.basis.evaluate(traj.u, traj.T, (t_abs - traj.t0) / traj.T)
+            s = max(0.0, (t_abs - traj.t0) / traj.T)  # before its start: its start state
+            P, V, A = self.basis.evaluate(traj.u, traj.T, s)
             return P[0], V[0], A[0]
         p_end = traj.u[-2].copy()
         v_end = traj.u[-1] / traj.T

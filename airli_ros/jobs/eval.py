@@ -79,8 +79,8 @@ def run_episodes(task: str, episodes: int, seed: int, player_kind: str, *, progr
 
     from airli_ros.core.geometry import load_robot, load_table
     from airli_ros.core.kinematics import IiwaKinematics
-    from airli_ros.jobs.players import player_obs
-    from sim_bridge.sim import AirHockeySim, JointCommand
+    from airli_ros.jobs.players import player_obs, sim_command
+    from sim_bridge.sim import AirHockeySim
 
     table = load_table()
     kin = IiwaKinematics(load_robot())
@@ -104,7 +104,7 @@ def run_episodes(task: str, episodes: int, seed: int, player_kind: str, *, progr
             el = time.perf_counter() - t0
             times.append(el)
             sim.referee.record_compute_time("iiwa_1", el)
-            obs = sim.step({"iiwa_1": JointCommand(q=q, dq=dq, t_target=obs.t + sim.agent_dt)})
+            obs = sim.step({"iiwa_1": sim_command(player, obs.t, q, dq, sim.agent_dt)})
             for ev in obs.events:
                 if ev.kind == "episode_end":
                     reason = ev.detail

@@ -129,13 +129,16 @@ class GameBagRecorder:
         ps.pose.orientation.w = math.cos(0.5 * float(obs.puck_pos_table[2]))
         self.writer.write(self._topics["iiwa_1"]["puck_pose"], self._ser(ps), ns, ns)
         for robot, cmd in commands.items():
+            # stamped where the command starts (the tick plus the player's lead), as the
+            # joint QP node stamps it
+            t_start = t if cmd.t_start is None else float(cmd.t_start)
             jt = JointTrajectory()
-            jt.header.stamp = stamp
+            jt.header.stamp = self._stamp(t_start)
             jt.joint_names = self._topics[robot]["joint_names"]
             pt = JointTrajectoryPoint()
             pt.positions = [float(v) for v in cmd.q]
             pt.velocities = [float(v) for v in cmd.dq]
-            dt = max(0.0, float(cmd.t_target) - t)
+            dt = max(0.0, float(cmd.t_target) - t_start)
             pt.time_from_start.sec = int(dt)
             pt.time_from_start.nanosec = int(round((dt - int(dt)) * 1e9))
             jt.points = [pt]

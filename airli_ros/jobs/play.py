@@ -84,8 +84,8 @@ def play_match(
 
     from airli_ros.core.geometry import load_robot, load_table
     from airli_ros.core.kinematics import IiwaKinematics
-    from airli_ros.jobs.players import player_obs
-    from sim_bridge.sim import AirHockeySim, JointCommand
+    from airli_ros.jobs.players import player_obs, sim_command
+    from sim_bridge.sim import AirHockeySim
 
     table = load_table()
     kin = IiwaKinematics(load_robot())
@@ -109,7 +109,7 @@ def play_match(
             elapsed = time.perf_counter() - t0
             compute[name].append(elapsed)
             sim.referee.record_compute_time(name, elapsed)
-            cmds[name] = JointCommand(q=q, dq=dq, t_target=obs.t + dt)
+            cmds[name] = sim_command(pl, obs.t, q, dq, dt)
         if recorder is not None:
             recorder.record(obs, cmds)  # type: ignore[attr-defined]
         obs = sim.step(cmds)

@@ -15,7 +15,7 @@ import numpy as np
 from airli_ros.core.geometry import TableGeometry
 from airli_ros.core.kinematics import IiwaKinematics
 
-__all__ = ["PlayerObs", "Player", "BaselinePlayer", "player_obs"]
+__all__ = ["PlayerObs", "Player", "BaselinePlayer", "player_obs", "sim_command"]
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,15 @@ class PlayerObs:
 
 
 class Player(Protocol):
+    """A player of the in-process sim.
+
+    ``command`` returns (q, dq) for ``obs.t + command_lead + agent_dt``, to be
+    reached from the state at ``obs.t + command_lead`` (0: from the state now; see
+    :func:`sim_command`).
+    """
+
     name: str
+    command_lead: float
 
     def reset(self, obs: PlayerObs) -> None: ...
 
@@ -58,10 +66,24 @@ def player_obs(sim_obs: object, robot: str, table: TableGeometry) -> PlayerObs:
                      opponent_mallet=mo)
 
 
+def sim_command(player: Player, t: float, q: np.ndarray, dq: np.ndarray, dt: float):  # type: ignore[no-untyped-def]
+    """The sim's joint command for ``player``'s (q, dq) of the tick at ``t`` [s].
+
+    Due at ``t + command_lead + dt`` and meant to start at ``t + command_lead``: with a
+    lead the command queues behind the one in flight, as the joint QP node's stamp asks
+    the robot's controller to.
+    """
+    from sim_bridge.sim import JointCommand  # here: this module stays free of mujoco
+
+    lead = float(player.command_lead)
+    return JointCommand(q=q, dq=dq, t_target=t + lead + dt, t_start=t + lead)
+
+
 class BaselinePlayer:
     """The built-in rule-based opponent as a player."""
 
     name = "baseline"
+    command_lead = 0.0
 
     def __init__(self, kinematics: IiwaKinematics, table: TableGeometry) -> None:
         from sim_bridge.opponent import BaselineOpponent, load_opponent_config

@@ -2,8 +2,11 @@
 
 A thin wrapper around :class:`airli_ros.core.joint_qp.JointQpController`, the only
 node that publishes the arm's joint command (``trajectory_msgs/JointTrajectory``:
-one point (q, dq) at ``time_from_start`` = the controller's dt, 20 ms; joint names
-from the topics file; header stamp = the ROS time of the tick). It ticks at
+one point (q, dq) at ``time_from_start`` = the controller's dt, 20 ms, and its
+continuation 20 ms later; joint names from the topics file; header stamp = the ROS
+time of the tick plus ``joint_qp.lead``, 20 ms: each command is planned from the end
+of the one in flight and starts there, so a command that reaches the robot up to a
+period late still joins the arm's path without a jump). It ticks at
 ``rate_hz`` on the node's ROS clock (50 Hz; it may run faster, the MPC's
 reference is extrapolated to each tick).
 
@@ -22,7 +25,8 @@ Safety (the controller brakes; the node makes sure a command keeps coming):
   state the QP brakes from the last command sent, the state the low-level
   controller tracks, so the EE and wrist/elbow constraints stay in the QP);
 * services (std_srvs/Trigger): ``~/pause`` brakes to rest and holds at the next
-  tick; ``~/stop`` brakes at once (a command inside the call) and stays stopped;
+  tick; ``~/stop`` brakes at once (a command inside the call, which starts where
+  the command in flight ends, at most ``joint_qp.lead`` later) and stays stopped;
   ``~/start`` resumes. After a start the arm first *approaches* at
   ``approach_speed_fraction`` of the joint speed limits until it rests at a resting
   reference (the MPC's go-to home done: mallet within ``approach_pos_tol_m``, joints
@@ -71,6 +75,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from airli_ros.core.agent import build_joint_qp
+from airli_ros.core.errors import ConfigError
 from airli_ros.core.geometry import RobotParams, TableGeometry, load_robot, load_table
 from airli_ros.core.joint_qp import (
     JointCommandOut,
@@ -294,6 +299,12 @@ class JointQpNode(Node):
         base_cfg = qp_config if qp_config is not None else load_section(
             JointQpConfig, p.control_file, "joint_qp")
         self.qp_config = declare_params(self, base_cfg, prefix="joint_qp.")
+        ahead = self.qp_config.lead + self.qp_config.dt
+        if abs(p.reference_lead_s - ahead) > 1e-9:
+            raise ConfigError(
+                f"joint_qp_node: reference_lead_s is {p.reference_lead_s} s but the MPC stamps its "
+                f"reference joint_qp.lead + joint_qp.dt = {ahead} s after its tick (control.yaml: "
+                "mpc.lead = joint_qp.lead, mpc.dt = joint_qp.dt); set it to that")
         self.robot = robot if robot is not None else load_robot(p.robot_limits_file or "robot")
         table = table if table is not None else load_table(p.table_file)
         self.kin = IiwaKinematics(self.robot)
@@ -776,7 +787,12 @@ class JointQpNode(Node):
                                    "speed")
 
     def _publish(self, t: float, q_cmd: np.ndarray, dq_cmd: np.ndarray, no_state: bool) -> bool:
-        """Publish (q, dq) for t + dt when it is finite and within 0.95 of the limits."""
+        """Publish (q, dq) for the tick at ``t`` when finite and within 0.95 of the limits.
+
+        The command is stamped ``t + lead`` (control.yaml ``joint_qp.lead``), the start of
+        the step the QP planned, with its point due ``dt`` after the stamp: a trajectory
+        controller keeps the command in flight until then and joins this one at its end.
+        """
         ok = (q_cmd.shape == (7,) and dq_cmd.shape == (7,)
               and bool(np.all(np.isfinite(q_cmd)) and np.all(np.isfinite(dq_cmd)))
               and bool(np.all(np.abs(q_cmd) <= self.q_limit + 1e-12))
@@ -794,7 +810,7 @@ class JointQpNode(Node):
             prev = self._last_cmd[1] if self._last_cmd is not None else None
             after = continuation(q_cmd, dq_cmd, prev, dt, self.q_limit, self.dq_limit)
         self._cmd_pub.publish(joint_command_to_msg(JointCommandData(
-            t=t, names=self._names, q=q_cmd, dq=dq_cmd, time_from_start=dt,
+            t=t + self.qp_config.lead, names=self._names, q=q_cmd, dq=dq_cmd, time_from_start=dt,
             next_q=after[0] if after else None, next_dq=after[1] if after else None,
             next_time_from_start=2.0 * dt)))
         self._last_pub_t = t

@@ -14,8 +14,9 @@ then
   names/sizes) -> a braking reference (``brake: true``), and the MPC forgets its
   plan.
 
-It publishes ``airli_msgs/MalletReference`` (the state for t + dt, stamped with
-that time) and ``airli_msgs/MalletTrajectory`` (the executed path, for viewing).
+It publishes ``airli_msgs/MalletReference`` (the state for t + lead + dt, stamped
+with that time; control.yaml ``mpc.lead``: plans start where the arm's command in
+flight ends) and ``airli_msgs/MalletTrajectory`` (the executed path, for viewing).
 
 Load: a tick whose compute lets ROS time run past the next tick's slot is an
 overrun (logged, counted): the next tick is skipped and the last reference
@@ -467,7 +468,8 @@ class MalletMpcNode(Node):
         self.mpc.reset()
         last = self._last_ref
         pos = last.pos.copy() if last is not None and np.all(np.isfinite(last.pos)) else np.zeros(2)
-        ref = MalletRef(t + self.mpc_config.dt, pos, np.zeros(2), np.zeros(2), brake=True)
+        cfg = self.mpc_config
+        ref = MalletRef(t + cfg.lead + cfg.dt, pos, np.zeros(2), np.zeros(2), brake=True)
         frame = self.topics.base_frame
         self._ref_pub.publish(mallet_reference_to_msg(MalletReferenceData(
             t=ref.t, frame_id=frame, pos=ref.pos, vel=ref.vel, acc=ref.acc, brake=True)))

@@ -23,9 +23,10 @@ match; ``-p task:=defend`` at start, or a parameter set at run time) is applied 
 the in-process agent applies :meth:`airli_ros.core.agent.Agent.set_task`: in the
 defend and prepare tasks a shot fails the task, so unless params/agent.yaml says
 ``shoot_in_defend`` / ``shoot_in_prepare``, a SHOOT decision of the state machine is
-published as HOME (reason ``SHOOT held back (task ...)``; counter ``shoot_held``), and
-likewise a PREPARE in the defend task unless ``prepare_in_defend`` (``prepare_held``):
-:func:`airli_ros.core.agent.task_mode` decides for both.
+published as HOME (reason ``SHOOT held back (task ...)``; counter ``shoot_held``), or
+as PREPARE in the prepare task with ``prepare_for_shoot``, and likewise a PREPARE in
+the defend task goes HOME unless ``prepare_in_defend`` (``prepare_held``):
+:func:`airli_ros.core.agent.task_mode` decides for all of them.
 The state machine itself runs unchanged.
 """
 
@@ -221,7 +222,7 @@ class ModeSelectorNode(Node):
                 self._task = str(prm.value)
                 shoot = shoot_allowed(self.agent_config, self._task)
                 self.get_logger().info(f"task hint {self._task}: SHOOT "
-                                       f"{'allowed' if shoot else 'held back (goes HOME)'}")
+                                       f"{'allowed' if shoot else 'held back'}")
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------- inputs
