@@ -116,7 +116,8 @@ class StrikeBench:
             p = self.kin.ee_position(r.q)[:2]
             v = (self.kin.ee_jacobian(r.q) @ r.dq)[:2]
             out = ctl.step(r.q, r.dq, self.mpc.go_to(p, v, home, obs.t).reference, obs.t)
-            sim.set_command(ROBOT_NAME, JointCommand(out.q_cmd, out.dq_cmd, out.t_target, t_start=out.t_start))
+            sim.set_command(ROBOT_NAME, JointCommand(out.q_cmd, out.dq_cmd, out.t_target,
+                                                     t_start=out.t_start))
             obs = sim.step()
         self.mpc.reset()
         t0 = obs.t
@@ -146,7 +147,8 @@ class StrikeBench:
             mpc_ms.append(1e3 * (b - a))
             qp_ms.append(1e3 * (c - b))
             fallbacks += out.status is JointQpStatus.BRAKE_SOLVER_FAILED
-            sim.set_command(ROBOT_NAME, JointCommand(out.q_cmd, out.dq_cmd, out.t_target, t_start=out.t_start))
+            sim.set_command(ROBOT_NAME, JointCommand(out.q_cmd, out.dq_cmd, out.t_target,
+                                                     t_start=out.t_start))
             n_steps = int(round(self.dt / sim.model.opt.timestep))
             for _ in range(n_steps):  # 1 ms steps: the contact time falls between ticks
                 sim.step_physics(1)

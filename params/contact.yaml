@@ -55,6 +55,10 @@ defend:
   rest_x_max: 1.30          # [m] ... and this (free slide of the post-contact mean)
   rest_time: 4.0            # [s] slide time for that rest position
   w_rest: 500.0             # [1/m^2] weight of the squared distance of the rest x outside that band
+  reach_accel: 8.0          # [m/s^2] > 0: a contact state not reachable time-optimally with this acceleration
+                            #     from the mallet's state costs w_unreached more (0: off)
+  reach_time_fraction: 0.8  # [-] ... within this fraction of the time left
+  w_unreached: 10.0         # [-] cost of a contact state reachable in position only
 
 prepare:
   t_min: 0.25               # [s] earliest contact, from now

@@ -332,7 +332,9 @@ def test_lockstep_is_deterministic_through_ros(ctx: Context, sim: AirHockeySim) 
     assert np.all(np.diff(clocks) == 20_000_000)  # one /clock per period
 
 
-def test_lockstep_command_stamped_ahead_starts_at_its_stamp(ctx: Context, sim: AirHockeySim) -> None:
+def test_lockstep_command_stamped_ahead_starts_at_its_stamp(
+    ctx: Context, sim: AirHockeySim
+) -> None:
     """Commands stamped one period ahead (as the joint QP node stamps them) move the arm as
     the in-process sim's commands meant to start then: queued behind the one in flight."""
     n = 15

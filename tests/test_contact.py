@@ -18,6 +18,7 @@ from airli_ros.core.contact import (
     ShootContactPlanner,
     RestSlide,
     load_contact_params,
+    min_time_double_integrator,
 )
 from airli_ros.core.geometry import load_robot, load_table
 from airli_ros.core.modes import Mode
@@ -171,9 +172,36 @@ def test_defend_leaves_the_puck_slowed_in_our_half(start: np.ndarray) -> None:
     np.testing.assert_allclose(plan.puck_pos, at_contact[0, -1, :2], atol=1e-6)
     vx, vy = plan.puck_vel_after
     assert -CP.defend.vx_tolerance < vx < CP.defend.vx_max  # slowed, not toward our goal
-    assert math.hypot(vx, vy) < 0.45
+    assert math.hypot(vx, vy) < 0.5  # (a reachable contact state may leave more vy; the task needs vx only)
     after = _noise_free_path(np.concatenate([plan.puck_pos, plan.puck_vel_after]), 2.0)
     assert np.all(after[:, 0] < XC) and np.all(after[:, 0] > XC - TABLE.x_rim)  # stays in our half
+
+
+def _state_reach_time(plan: ContactPlan, mallet: MalletState, a_max: float) -> float:
+    """[s] time-optimal move (per axis, a_max / sqrt 2 each) from the mallet's state to the plan's contact state."""
+    a_axis = a_max / math.sqrt(2.0)
+    return max(float(min_time_double_integrator(mallet.pos[i], mallet.vel[i], np.array(plan.mallet_pos[i]),
+                                                np.array(plan.mallet_vel[i]), a_axis)) for i in range(2))
+
+
+def test_defend_contact_state_is_reachable_with_the_reach_acceleration() -> None:
+    """Fast incoming pucks are met where the mallet, from rest at home, gets set in time: the contact
+    state (position and retreating velocity) is reachable time-optimally at ``reach_accel`` for 9 of
+    12 seeded starts, 2 more than without the ``w_unreached`` term (whose plans ask for states the
+    mallet reaches only in position: it arrives still moving forward and the puck rebounds)."""
+    d = CP.defend
+    assert d.reach_accel > 0.0 and d.w_unreached > 0.0
+    counts = []
+    for params in (d, replace(d, w_unreached=0.0)):
+        reached = 0
+        for start in _defend_starts(12):
+            plan = DefendPlanner(MODEL, SPEED, params, CP.common, TABLE, ROBOT).plan(belief(list(start)), HOME, 0.0)
+            assert plan.valid, plan.reason
+            assert plan.mallet_vel[0] <= 0.0  # absorbing: the mallet gives way along x at the contact
+            assert -d.vx_tolerance < plan.puck_vel_after[0] < d.vx_max
+            reached += _state_reach_time(plan, HOME, d.reach_accel) <= d.reach_time_fraction * plan.t_contact + 1e-9
+        counts.append(reached)
+    assert counts[0] >= 9 and counts[0] >= counts[1] + 2, counts
 
 
 # the prepare task's success box (params/referee.yaml, table x in (-0.8, -0.2], |y| < 0.39105), base frame

@@ -234,7 +234,8 @@ def test_with_a_lead_each_command_is_planned_from_the_end_of_the_one_before() ->
                         np.array([1.0, 0.0]), np.zeros(2))
         out = ctl.step(q, dq, ref, t)
         assert out.status is JointQpStatus.OK
-        assert out.t_start == pytest.approx(t + cfg.dt) and out.t_target == pytest.approx(t + 2 * cfg.dt)
+        assert out.t_start == pytest.approx(t + cfg.dt)
+        assert out.t_target == pytest.approx(t + 2 * cfg.dt)
         if prev is not None:
             step = cfg.dt * (cfg.theta * out.dq_cmd + (1.0 - cfg.theta) * prev.dq_cmd)
             np.testing.assert_allclose(out.q_cmd, prev.q_cmd + step, rtol=0, atol=1e-12)

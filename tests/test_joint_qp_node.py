@@ -185,7 +185,8 @@ class Loop:
             cmd = self.commands[-1]
         # the perfect robot: it is where a command said, when it said; at the next tick
         # (with the QP's lead, the command of the tick before this one is due then)
-        due_ns = stamp_to_ns(cmd.header.stamp) + round(from_duration(cmd.points[0].time_from_start) * 1e9)
+        ahead_s = from_duration(cmd.points[0].time_from_start)
+        due_ns = stamp_to_ns(cmd.header.stamp) + round(ahead_s * 1e9)
         self._due[due_ns] = (np.array(cmd.points[0].positions), np.array(cmd.points[0].velocities))
         now = self._due.pop(t_next_ns + step_ns, None)
         if now is not None:

@@ -127,7 +127,8 @@ def test_lockstep_commands_stamped_ahead_are_each_reached_at_their_time(sim: Air
         tk = t + 2 * DT
         q = q0 + 0.05 * np.sin(w * tk) * np.ones(7)
         dq = 0.05 * w * np.cos(w * tk) * np.ones(7)
-        assert sim.set_command("iiwa_1", JointCommand(q=q, dq=dq, t_target=tk, t_start=t + DT)).accepted
+        cmd = JointCommand(q=q, dq=dq, t_target=tk, t_start=t + DT)
+        assert sim.set_command("iiwa_1", cmd).accepted
         cmds.append((tk, q, dq))
         sim.step_physics(20)
         due = [c for c in cmds if abs(c[0] - sim.t) < 1e-9]

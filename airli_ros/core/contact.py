@@ -16,7 +16,10 @@ at least ``commit_min`` ahead, so the contact does not recede tick after tick.
   normals facing the incoming puck x mallet velocities (a polar grid); each is scored
   on the mallet mode's post-contact puck: vx near a small positive target, small vy,
   a penalty on the probability of vx < -vx_tolerance (toward our goal) and on a rest
-  position (free slide of the mean) outside our half's middle band.
+  position (free slide of the mean) outside our half's middle band, and a cost
+  ``w_unreached`` on a contact state (position and the retreating velocity that
+  absorbs the puck) the mallet cannot reach time-optimally at ``reach_accel``: met
+  with the mallet still coming forward, the puck rebounds toward the opponent.
 * **Prepare**: candidates (contact times x contact angles x mallet speeds along the
   normal) are scored by where the post-contact puck comes to rest (:class:`RestSlide`:
   free slide with rim bounces, at a few speed factors) against the task's box, with a
@@ -150,6 +153,14 @@ class DefendParams:
     w_rest: float = param(20.0, unit="1/m^2", lo=0.0, hi=1e6, doc="weight of the rest x outside its range, squared")
     n_refine: int = param(5, lo=1, hi=50, doc="refinement grid per velocity component (odd)")
     path_dt: float = param(0.02, unit="s", lo=0.001, hi=0.2, doc="puck path step of this planner")
+    reach_accel: float = param(0.0, unit="m/s^2", lo=0.0, hi=100.0,
+                               doc="> 0: a defend contact state not reachable with this acceleration "
+                                   "(time-optimal per axis from the mallet's state) costs w_unreached more; "
+                                   "0: off (common.reach_accel still applies as a hard check)")
+    reach_time_fraction: float = param(0.8, unit="-", lo=0.1, hi=1.0,
+                                       doc="... within this fraction of the time left")
+    w_unreached: float = param(10.0, unit="-", lo=0.0, hi=1e6,
+                               doc="cost of a contact state the mallet reaches only in position in time")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min or self.rest_x_max <= self.rest_x_min:
@@ -487,20 +498,25 @@ class _Base:
         return None
 
     def _reachable(self, mallet_now: np.ndarray, targets: np.ndarray, dt_ahead: np.ndarray,
-                   target_vel: np.ndarray | None = None, mallet_vel: np.ndarray | None = None) -> np.ndarray:
+                   target_vel: np.ndarray | None = None, mallet_vel: np.ndarray | None = None,
+                   accel: float | None = None, time_fraction: float | None = None) -> np.ndarray:
         """Contacts the mallet can make in time: within ``reach_speed`` on average and, with
-        ``target_vel`` and ``reach_accel`` > 0, a time-optimal move to the contact state."""
+        ``target_vel`` and an acceleration > 0 (``accel`` [m/s^2], default ``reach_accel``), a
+        time-optimal move to the contact state within ``time_fraction`` (default
+        ``reach_time_fraction``) of the time left."""
         c = self.common
+        a_max = c.reach_accel if accel is None else accel
+        fraction = c.reach_time_fraction if time_fraction is None else time_fraction
         d = np.linalg.norm(targets - mallet_now[None], axis=-1)
         ok = d <= c.reach_speed * dt_ahead + c.reach_slack
-        if target_vel is None or c.reach_accel <= 0.0:
+        if target_vel is None or a_max <= 0.0:
             return ok
         v0 = np.zeros(2) if mallet_vel is None else np.asarray(mallet_vel, dtype=float).reshape(2)
-        a_axis = c.reach_accel / math.sqrt(2.0)
+        a_axis = a_max / math.sqrt(2.0)
         t_need = np.maximum(
             min_time_double_integrator(mallet_now[0], v0[0], targets[:, 0], target_vel[:, 0], a_axis),
             min_time_double_integrator(mallet_now[1], v0[1], targets[:, 1], target_vel[:, 1], a_axis))
-        return ok & (t_need <= c.reach_time_fraction * dt_ahead)
+        return ok & (t_need <= fraction * dt_ahead)
 
     def _finite_plan(self, plan: ContactPlan) -> ContactPlan:
         """Last line of defence: a plan with a non-finite number or outside the box is dropped."""
@@ -768,7 +784,13 @@ class DefendPlanner(_Sampled):
         ahead = path.t[idx][k_t] - t
         feasible = (touches & self.box.contains(pos) & self._reachable(mallet_now, pos, ahead, vel, mallet_vel)
                     & self._speed_ok(pos, vel))
-        cost = self.candidate_cost(mean, cov, vel) + self.params.w_late * ahead
+        p = self.params
+        cost = self.candidate_cost(mean, cov, vel) + p.w_late * ahead
+        if p.reach_accel > 0.0:
+            # a contact state out of time-optimal reach is met late or with the mallet still
+            # coming forward: the puck rebounds instead of being absorbed
+            reached = self._reachable(mallet_now, pos, ahead, vel, mallet_vel, p.reach_accel, p.reach_time_fraction)
+            cost = cost + p.w_unreached * ~reached
         b = self._choose(cost, feasible)
         if b is None:
             return None

@@ -197,7 +197,7 @@ class MpcConfig:
     )
     lead: float = param(
         0.0, unit="s", lo=0.0, hi=0.2,
-        doc="plans start this long after the tick (= joint_qp.lead: where the arm's command in flight ends)",
+        doc="plans start this long after the tick (= joint_qp.lead: the command in flight ends then)",
     )
     n_via: int = param(3, lo=0, hi=12, doc="via-points per candidate")
     n_eval: int = param(20, lo=4, hi=200, doc="evaluation points per candidate")
@@ -645,7 +645,8 @@ class MalletMPC:
         traj = self._executed
         cfg = self.config
         t0 = t + cfg.lead
-        if ref is not None and traj is not None and not ref.brake and abs(ref.t - t0) <= 0.5 * cfg.dt:
+        if (ref is not None and traj is not None and not ref.brake
+                and abs(ref.t - t0) <= 0.5 * cfg.dt):
             p_now, v_now, _ = self._state_at(traj, t)
             p_plan, v_plan, _ = self._state_at(traj, t0)
             if (

@@ -66,7 +66,9 @@ def player_obs(sim_obs: object, robot: str, table: TableGeometry) -> PlayerObs:
                      opponent_mallet=mo)
 
 
-def sim_command(player: Player, t: float, q: np.ndarray, dq: np.ndarray, dt: float):  # type: ignore[no-untyped-def]
+def sim_command(  # type: ignore[no-untyped-def]
+    player: Player, t: float, q: np.ndarray, dq: np.ndarray, dt: float
+):
     """The sim's joint command for ``player``'s (q, dq) of the tick at ``t`` [s].
 
     Due at ``t + command_lead + dt`` and meant to start at ``t + command_lead``: with a
