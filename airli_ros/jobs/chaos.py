@@ -53,6 +53,7 @@ import numpy as np
 import yaml
 
 from airli_ros.core.errors import AirliError, ConfigError
+from airli_ros.core.joint_qp import JointQpConfig
 from airli_ros.core.params import load_section, load_yaml, param
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.jobs import fault_metrics as fm
@@ -565,7 +566,9 @@ def run_trial(g: ChaosGraph, sc: Scenario, seed: int, quick: bool, m: MeasureCon
         t_lag0 = t_ref if sc.action == "kill" else t_fault
         # fuzzed references are recorded too: judge the lag by the commands alone then
         refs = [] if sc.target == "mallet_reference" else rec.references
-        res.lag_s = fm.max_lag(rec.commands, refs, t_lag0, t_end, 0.02)
+        # stamps: a reference is for lead + dt after its tick, a command starts lead after
+        qp = load_section(JointQpConfig, "control", "joint_qp")
+        res.lag_s = fm.max_lag(rec.commands, refs, t_lag0, t_end, qp.lead + qp.dt, qp.lead)
     return res
 
 

@@ -7,8 +7,8 @@ Pure functions of time series (sim time [s]); no ROS. Each takes the rows of
   largest joint speed falls monotonically to the hold (joint_qp holds a braked arm with
   dq = 0 exactly; without a hold, the first command at or below the rest speed).
   ``brake`` is the first command of that fall (the first one slower than the peak before
-  it), ``rest`` the hold, both measured from the last fresh reference (commands are
-  stamped with the tick that computed them).
+  it), ``rest`` the hold, both measured from the last fresh reference to the command's
+  stamp (where it starts: the tick that computed it plus the joint QP's ``lead``).
 * **resume**: the first instant from which every internal stream (a valid puck state, a
   mode, a contact plan, a non-braking reference, a joint command) arrived within the
   freshness window.
@@ -122,13 +122,14 @@ def reacquire_time(samples: Sequence[tuple[float, float]], puck: Sequence[tuple[
 
 def max_lag(commands: Sequence[tuple[float, float, float]],
             references: Sequence[tuple[float, float, bool]], t0: float, t1: float,
-            reference_lead_s: float) -> float:
+            reference_lead_s: float, command_lead_s: float = 0.0) -> float:
     """[s] the largest receive delay of commands and references received in [t0, t1].
 
-    A command is stamped with the tick that computed it; a reference with the time it is
-    for, ``reference_lead_s`` after its tick.
+    A command is stamped ``command_lead_s`` after the tick that computed it (the joint
+    QP's ``lead``: where it starts); a reference with the time it is for,
+    ``reference_lead_s`` after its tick.
     """
-    lags = [recv - stamp for recv, stamp, _ in commands if t0 <= recv <= t1]
+    lags = [recv - (stamp - command_lead_s) for recv, stamp, _ in commands if t0 <= recv <= t1]
     lags += [recv - (stamp - reference_lead_s) for recv, stamp, _ in references if t0 <= recv <= t1]
     return max(lags, default=0.0)
 
