@@ -37,7 +37,6 @@ joint_state_reject_future_s: 0.5 # [s] a joint state stamped this far ahead is d
 joint_state_max_jump_rad: 0.05   # [rad] a joint state this far (any joint) from the previous one carried forward is a jump ...
 joint_state_jump_confirm: 5      # [-] ... taken only once this many states in a row agree with it (a real move, e.g. a sim reset)
 reference_max_future_s: 0.1     # [s] a reference stamped further ahead of the clock is rejected (braking until a good one)
-reference_lead_s: 0.04          # [s] reference stamp minus the time it was computed (control.yaml mpc.lead + mpc.dt)
 reference_period_s: 0.02        # [s] the MPC's tick period (mallet_mpc_node.yaml rate_hz 50)
 reference_sync_s: 0.01          # [s] ROS time a tick waits for the reference of its own MPC tick (lockstep: MPC then QP in one tick); 0: never wait
 reference_sync_wall_s: 0.1      # [s] wall time a tick waits for it at most (lockstep with a slow MPC; a silent MPC is never waited for)

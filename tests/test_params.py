@@ -97,14 +97,13 @@ def test_every_parameter_file_loads_through_airli_params(capsys) -> None:
 
 def test_the_mpc_and_the_joint_qp_share_their_period_and_lead() -> None:
     """The MPC plans from where the command in flight ends, the QP steps from there: both
-    start ``lead`` after the tick, and the QP node knows how far ahead references are."""
+    start ``lead`` after the tick (the QP node takes references to be ``lead + dt`` ahead
+    of the tick that computed them)."""
     from airli_ros.core.joint_qp import JointQpConfig
     from airli_ros.core.params import load_section
     from airli_ros.core.vpsto import MpcConfig
-    from airli_ros.nodes.joint_qp import load_joint_qp_node_params
 
     mpc = load_section(MpcConfig, "control", "mpc")
     qp = load_section(JointQpConfig, "control", "joint_qp")
     assert mpc.lead == pytest.approx(qp.lead) and mpc.dt == pytest.approx(qp.dt)
     assert 0.0 <= qp.lead <= qp.dt  # at most one command in flight
-    assert load_joint_qp_node_params().reference_lead_s == pytest.approx(mpc.lead + mpc.dt)

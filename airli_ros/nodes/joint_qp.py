@@ -75,7 +75,6 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from airli_ros.core.agent import build_joint_qp
-from airli_ros.core.errors import ConfigError
 from airli_ros.core.geometry import RobotParams, TableGeometry, load_robot, load_table
 from airli_ros.core.joint_qp import (
     JointCommandOut,
@@ -177,8 +176,6 @@ class JointQpNodeParams:
         5, lo=1, hi=1000, doc="... accepted only once this many states in a row agree with it (a real move)")
     reference_max_future_s: float = param(
         0.1, unit="s", lo=0.0, hi=10.0, doc="references stamped further ahead are rejected")
-    reference_lead_s: float = param(
-        0.02, unit="s", lo=0.0, hi=1.0, doc="reference stamp minus its compute time (MPC dt)")
     reference_period_s: float = param(
         0.02, unit="s", lo=0.001, hi=1.0, doc="the MPC's tick period")
     reference_sync_s: float = param(
@@ -299,12 +296,9 @@ class JointQpNode(Node):
         base_cfg = qp_config if qp_config is not None else load_section(
             JointQpConfig, p.control_file, "joint_qp")
         self.qp_config = declare_params(self, base_cfg, prefix="joint_qp.")
-        ahead = self.qp_config.lead + self.qp_config.dt
-        if abs(p.reference_lead_s - ahead) > 1e-9:
-            raise ConfigError(
-                f"joint_qp_node: reference_lead_s is {p.reference_lead_s} s but the MPC stamps its "
-                f"reference joint_qp.lead + joint_qp.dt = {ahead} s after its tick (control.yaml: "
-                "mpc.lead = joint_qp.lead, mpc.dt = joint_qp.dt); set it to that")
+        # a reference is stamped with the time it is for: lead + dt after the MPC tick that
+        # computed it (control.yaml: mpc.lead = joint_qp.lead, mpc.dt = joint_qp.dt)
+        self._ref_ahead_s = self.qp_config.lead + self.qp_config.dt
         self.robot = robot if robot is not None else load_robot(p.robot_limits_file or "robot")
         table = table if table is not None else load_table(p.table_file)
         self.kin = IiwaKinematics(self.robot)
@@ -620,7 +614,7 @@ class JointQpNode(Node):
             return False
         if self._ref_stale(r, t):
             return False  # the MPC is silent: the watchdog decides, no waiting
-        computed_t = r.ref.t - p.reference_lead_s
+        computed_t = r.ref.t - self._ref_ahead_s
         return computed_t < t - 0.5 * p.reference_period_s - _EPS_T
 
     def _flush(self, why: str) -> None:
@@ -650,7 +644,7 @@ class JointQpNode(Node):
 
     def _ref_age(self, r: _Ref, t: float) -> float:
         """[s] age of a reference: since it came, or since its stamp says it was computed."""
-        return t - min(r.received_t, r.ref.t - self.params.reference_lead_s)
+        return t - min(r.received_t, r.ref.t - self._ref_ahead_s)
 
     def _joint_state(self, t: float) -> tuple[np.ndarray, np.ndarray] | str:
         """(q, dq) of the newest usable joint state, or why there is none."""
