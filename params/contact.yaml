@@ -27,6 +27,13 @@ shoot:
   y_abs_max: 0.42           # [m]
   speed_max: 0.8            # [m/s] a faster puck is not shot
   speed_fraction: 1.0       # [-] mallet speed at the contact, fraction of the speed map's
+  reach_accel: 12.0         # [m/s^2] > 0: the contact state (position and velocity) must be reachable
+                            #     time-optimally at this acceleration from the mallet's state ...
+  reach_time_fraction: 0.8  # [-] ... within this fraction of the time left; else a later contact
+  posture_speed: true       # true: the mallet speed is scaled by what the arm's present configuration
+                            #     gives at the mallet against the speed map's (striking) configuration there;
+                            #     with reach_accel 12: hit 43/60 -> 49/60 on seeds 1000-1059, 68 -> 78 of
+                            #     100 on 2000-2099 (the arm starts in the challenge's slower pose)
 
 defend:
   t_min: 0.2                # [s] earliest intercept, from now (time for the mallet to get set)

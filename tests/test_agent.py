@@ -97,6 +97,17 @@ def test_eval_job_writes_a_consistent_report(tmp_path) -> None:
     assert (out / "defend_episodes.png").stat().st_size > 10_000
 
 
+def test_an_episode_does_not_depend_on_the_episodes_before_it() -> None:
+    from airli_ros.jobs.eval import run_episodes
+
+    after, _ = run_episodes("hit", 3, 2000, "airli", progress=False, keep_traces=0)
+    alone, _ = run_episodes("hit", 1, 2002, "airli", progress=False, keep_traces=0)
+    assert after[2].seed == alone[0].seed == 2002
+    assert (after[2].steps, after[2].success, after[2].reason) == (alone[0].steps, alone[0].success,
+                                                                   alone[0].reason)
+    assert after[2].compute_mean_ms > 0.0 and after[2].steps > 20
+
+
 @pytest.mark.parametrize("task, mode, planned", [
     ("prepare", Mode.SHOOT, Mode.PREPARE),  # the selector's hit region is wider than the task's box
     ("prepare", Mode.PREPARE, Mode.PREPARE),

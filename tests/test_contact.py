@@ -32,6 +32,7 @@ from airli_ros.core.shooting import (
     make_puck_model,
     make_speed_bound,
 )
+from airli_ros.core.speed_map import weighted_speed
 
 TABLE = load_table()
 ROBOT = load_robot()
@@ -119,7 +120,9 @@ def test_shot_contact_geometry_timing_and_commitment(planners: ModalContactPlann
 
 
 def test_shot_contact_time_is_the_first_in_the_hit_region() -> None:
-    shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), CP.shoot, CP.common, TABLE, ROBOT)
+    position_only = replace(CP.shoot, reach_accel=0.0)  # the run-up rule: the next test
+    shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), position_only, CP.common,
+                                TABLE, ROBOT)
     # puck coming back slowly into the hit region from beyond it; the mallet waits close by
     b = belief([1.55, 0.0, -0.6, 0.0])
     plan = shoot.plan(b, MalletState([1.25, 0.0], [0.0, 0.0]), 0.0)
@@ -139,6 +142,59 @@ def test_shot_contact_time_is_the_first_in_the_hit_region() -> None:
     # puck leaving fast toward the opponent: no shot
     gone = shoot.plan(belief([1.2, 0.0, 1.5, 0.0]), HOME, 0.0)
     assert not gone.valid and "hit region" in gone.reason
+
+
+def test_a_shot_waits_for_a_contact_state_the_mallet_can_reach() -> None:
+    params = replace(CP.shoot, reach_accel=6.0, reach_time_fraction=0.8)
+    eager = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), CP.shoot, CP.common,
+                                TABLE, ROBOT)
+    patient = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), params, CP.common,
+                                  TABLE, ROBOT)
+    b = belief([1.1, -0.2, 0.0, 0.0])
+    first = eager.plan(b, HOME, 0.0)
+    plan = patient.plan(b, HOME, 0.0)
+    assert first.valid and plan.valid, (first.reason, plan.reason)
+    need = float(patient._time_needed(HOME.pos, HOME.vel, plan.mallet_pos[None],
+                                      plan.mallet_vel[None], 6.0)[0])
+    assert 0.8 * plan.t_contact >= need - 1e-9  # reachable at 6 m/s^2 within 0.8 of the time
+    assert plan.t_contact > first.t_contact + 0.05  # later than the first contact in the window
+    assert 0.8 * (plan.t_contact - CP.common.path_dt) < need + 0.05  # ... but not much later
+    # once planned, the contact time is kept while the mallet is on its way
+    again = patient.plan(belief([1.1, -0.2, 0.0, 0.0], t=0.02), HOME, 0.02)
+    assert again.valid and again.t_contact == pytest.approx(plan.t_contact, abs=1e-9)
+
+
+def test_shot_speed_is_what_the_present_arm_configuration_gives() -> None:
+    from airli_ros.core.kinematics import IiwaKinematics
+
+    if not hasattr(SPEED, "configuration"):
+        pytest.skip("the analytic speed bound holds no arm configurations")
+    kin = IiwaKinematics(ROBOT)
+    params = replace(CP.shoot, posture_speed=True)
+    shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), params, CP.common,
+                                TABLE, ROBOT, kinematics=kin)
+    b = belief([1.0, 0.1, 0.0, 0.0])
+    striking = SPEED.configuration(HOME.pos)
+    ready = shoot.plan(b, MalletState(HOME.pos, HOME.vel, q=striking), 0.0)
+    assert ready.valid, ready.reason
+    full = CP.shoot.speed_fraction * SPEED.max_speed(ready.mallet_pos, ready.angle)
+    assert np.linalg.norm(ready.mallet_vel) == pytest.approx(full, rel=1e-9)
+    # the challenge's start pose: the same shot, slower by what that pose gives
+    shoot.reset()
+    start = shoot.plan(b, MalletState(HOME.pos, HOME.vel, q=ROBOT.q_home_array), 0.0)
+    assert start.valid and start.angle == pytest.approx(ready.angle, abs=0.02)
+    ratio = np.linalg.norm(start.mallet_vel) / SPEED.max_speed(start.mallet_pos, start.angle)
+    d = np.array([math.cos(start.angle), math.sin(start.angle)])
+    lim = SPEED.dq_limit
+    expected = (weighted_speed(kin.ee_jacobian(ROBOT.q_home_array), d, lim)
+                / weighted_speed(kin.ee_jacobian(striking), d, lim))
+    assert ratio == pytest.approx(CP.shoot.speed_fraction * expected, rel=1e-9)
+    assert ratio < 0.8
+    # without joint positions the map's speed stands
+    shoot.reset()
+    blind = shoot.plan(b, HOME, 0.0)
+    assert np.linalg.norm(blind.mallet_vel) == pytest.approx(
+        CP.shoot.speed_fraction * SPEED.max_speed(blind.mallet_pos, blind.angle), rel=1e-9)
 
 
 def test_unreachable_puck_gives_no_plan() -> None:

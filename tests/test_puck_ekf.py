@@ -255,6 +255,16 @@ def test_time_going_back_resets_after_a_run(model: PhysicsPuckModel,
     assert statuses[-1] == UpdateStatus.INITIALISED
 
 
+def test_an_external_reset_starts_a_new_clock(model: PhysicsPuckModel,
+                                             config: EstimatorConfig) -> None:
+    ekf = _tracking_filter(model, config)
+    ekf.reset()  # a new episode whose clock starts again from 0
+    s = [ekf.update(k / 120, np.array([1.5 + 0.01 * k, 0.1])) for k in range(3)]
+    assert s == [UpdateStatus.INITIALISING, UpdateStatus.INITIALISING, UpdateStatus.INITIALISED]
+    assert ekf.counters.resets_by_reason == {ResetReason.EXTERNAL.value: 1}
+    assert ekf.t_state == pytest.approx(2 / 120)
+
+
 def test_invalid_until_velocity_initialised(model: PhysicsPuckModel,
                                             config: EstimatorConfig) -> None:
     ekf = PuckEKF(config, model, TABLE)

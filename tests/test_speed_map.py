@@ -21,6 +21,7 @@ from airli_ros.core.speed_map import (
     build_speed_map,
     load_speed_map,
     max_speed_lp,
+    weighted_speed,
 )
 
 ROBOT = load_robot()
@@ -82,6 +83,30 @@ def test_lp_speed_is_feasible_tight_and_symmetric(angle: float) -> None:
         method="highs",
     )
     assert res.status == 2  # infeasible
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.4, -1.2, 2.6])
+def test_weighted_speed_is_feasible_and_below_the_lp(smap: SpeedMap, angle: float) -> None:
+    d = np.array([math.cos(angle), math.sin(angle)])
+    home = ROBOT.q_home_array
+    striking = smap.configuration(KIN.ee_position(home)[:2])
+    np.testing.assert_allclose(smap.dq_limit, MAP_DQ_LIM, rtol=1e-12)
+    for q in (home, striking):
+        J = KIN.ee_jacobian(q)
+        s = weighted_speed(J, d, MAP_DQ_LIM)
+        lp, _ = max_speed_lp(J, d, MAP_DQ_LIM)
+        assert 0.3 < s <= lp + 1e-9
+        # the joint velocities it stands for reach the first limit exactly and move along d
+        w = MAP_DQ_LIM**2
+        dq = s * (J * w).T @ np.linalg.solve((J * w) @ J.T, np.array([d[0], d[1], 0.0]))
+        np.testing.assert_allclose(J @ dq, [s * d[0], s * d[1], 0.0], atol=1e-9)
+        assert np.max(np.abs(dq) / MAP_DQ_LIM) == pytest.approx(1.0, abs=1e-9)
+    # the challenge's start pose is slower straight ahead than the map's striking posture
+    if abs(angle) < 1.0:
+        ratio = weighted_speed(KIN.ee_jacobian(home), d, MAP_DQ_LIM) / weighted_speed(
+            KIN.ee_jacobian(striking), d, MAP_DQ_LIM)
+        assert ratio < 0.8
+    assert weighted_speed(np.zeros((3, 7)), d, MAP_DQ_LIM) == 0.0
 
 
 def _synthetic_map(speed_fn) -> SpeedMap:

@@ -109,7 +109,8 @@ class Stack:
 
 
 def build_contact_planner(cfg: AgentConfig, model: PuckModel, table: TableGeometry,
-                          robot: RobotParams) -> ModalContactPlanner:
+                          robot: RobotParams, kinematics: IiwaKinematics | None = None
+                          ) -> ModalContactPlanner:
     """The SHOOT/DEFEND/PREPARE contact planners (shared by the agent and the node).
 
     The planners get their own copy of a piecewise-linear ``model`` with the sub-step
@@ -129,7 +130,8 @@ def build_contact_planner(cfg: AgentConfig, model: PuckModel, table: TableGeomet
     shoot_params = load_shooting_params()
     speed = make_speed_bound(shoot_params)
     shooter = ShootingPlanner.from_params(shoot_params) if cfg.use_shooting_model else None
-    return ModalContactPlanner.from_params(model, speed, shooter, table=table, robot=robot)
+    return ModalContactPlanner.from_params(model, speed, shooter, table=table, robot=robot,
+                                           kinematics=kinematics)
 
 
 def build_stack(config: AgentConfig | None = None, *, seed: int = 0) -> Stack:
@@ -141,7 +143,7 @@ def build_stack(config: AgentConfig | None = None, *, seed: int = 0) -> Stack:
     model = make_puck_model(cfg.puck_model, table)
     ekf = PuckEKF(load_estimator_config(), model, table)
     selector = ModeSelector(load_mode_config(), table)
-    planner = build_contact_planner(cfg, model, table, robot)
+    planner = build_contact_planner(cfg, model, table, robot, kin)
     mpc = build_mallet_mpc(table, robot, seed=seed)
     qp = build_joint_qp(kin)
     return Stack(cfg, table, robot, kin, model, ekf, selector, planner, mpc, qp)
@@ -187,7 +189,7 @@ def mallet_state(kin: IiwaKinematics, q: np.ndarray, dq: np.ndarray) -> MalletSt
         return None
     pos = kin.ee_position(q)[:2]
     vel = (kin.ee_jacobian(q) @ dq)[:2]
-    return MalletState(pos=pos.copy(), vel=vel.copy())
+    return MalletState(pos=pos.copy(), vel=vel.copy(), q=q.copy())
 
 
 @dataclass(frozen=True)
@@ -316,6 +318,11 @@ class AgentPlayer:
 
     def reset(self, obs) -> None:  # type: ignore[no-untyped-def]
         self.agent.reset(obs.t)
+
+    def reseed(self, seed: int) -> None:
+        """Restart the mocap-noise draws from ``seed`` (an episode's seed: episodes then do
+        not depend on the ones run before them)."""
+        self._rng = np.random.default_rng(seed)
 
     def command(self, obs) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
         pos = np.asarray(obs.puck_pos, dtype=float).copy()

@@ -10,8 +10,10 @@ at least ``commit_min`` ahead, so the contact does not recede tick after tick.
 
 * **Shoot**: the contact time is the first on the predicted path, within
   ``[t_min, t_max]`` from now, at which the puck is inside the hit region and the
-  mallet can get there in time; the angle comes from :class:`ShootingPlanner`
-  (energy model) and the mallet speed from the speed bound.
+  mallet can get there in time (with ``reach_accel``: also reach the contact state
+  time-optimally, else a later contact); the angle comes from :class:`ShootingPlanner`
+  (energy model) and the mallet speed from the speed bound, scaled (``posture_speed``)
+  by what the arm's present configuration gives against the map's striking posture.
 * **Defend**: candidates are intercept times on the path in our half x contact
   normals facing the incoming puck x mallet velocities (a polar grid); each is scored
   on the mallet mode's post-contact puck: vx near a small positive target, small vy,
@@ -40,7 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -57,6 +59,10 @@ from airli_ros.core.shooting import (
     contact_mallet_state,
     mallet_contact_batch,
 )
+from airli_ros.core.speed_map import weighted_speed
+
+if TYPE_CHECKING:
+    from airli_ros.core.kinematics import IiwaKinematics
 
 __all__ = [
     "CommonContactParams",
@@ -118,6 +124,16 @@ class ShootContactParams:
     speed_max: float = param(0.8, unit="m/s", lo=0.0, hi=10.0, doc="puck faster than this is not shot")
     speed_fraction: float = param(1.0, unit="-", lo=0.1, hi=1.0,
                                   doc="mallet speed at the contact, fraction of the speed bound")
+    reach_accel: float = param(
+        0.0, unit="m/s^2", lo=0.0, hi=100.0,
+        doc="> 0: the shot's contact state must be reachable time-optimally with this acceleration "
+            "from the mallet's state; an earlier contact that is not waits for a later one (0: off)")
+    reach_time_fraction: float = param(0.8, unit="-", lo=0.1, hi=1.0,
+                                       doc="... within this fraction of the time left")
+    posture_speed: bool = param(
+        False, doc="scale the shot's mallet speed by the speed the arm's present configuration gives "
+                   "at the mallet against the speed map's configuration there (below 1 until the arm "
+                   "is in its striking posture)")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min:
@@ -511,12 +527,19 @@ class _Base:
         ok = d <= c.reach_speed * dt_ahead + c.reach_slack
         if target_vel is None or a_max <= 0.0:
             return ok
+        return ok & (self._time_needed(mallet_now, mallet_vel, targets, target_vel, a_max)
+                     <= fraction * dt_ahead)
+
+    @staticmethod
+    def _time_needed(mallet_now: np.ndarray, mallet_vel: np.ndarray | None, targets: np.ndarray,
+                     target_vel: np.ndarray, a_max: float) -> np.ndarray:
+        """Time-optimal move [s] from the mallet's state to each contact state (n, 2), both axes
+        at ``a_max / sqrt(2)`` [m/s^2]."""
         v0 = np.zeros(2) if mallet_vel is None else np.asarray(mallet_vel, dtype=float).reshape(2)
         a_axis = a_max / math.sqrt(2.0)
-        t_need = np.maximum(
+        return np.maximum(
             min_time_double_integrator(mallet_now[0], v0[0], targets[:, 0], target_vel[:, 0], a_axis),
             min_time_double_integrator(mallet_now[1], v0[1], targets[:, 1], target_vel[:, 1], a_axis))
-        return ok & (t_need <= fraction * dt_ahead)
 
     def _finite_plan(self, plan: ContactPlan) -> ContactPlan:
         """Last line of defence: a plan with a non-finite number or outside the box is dropped."""
@@ -551,11 +574,13 @@ class ShootContactPlanner(_Base):
     def __init__(self, model: PuckModel, speed: SpeedBound, shooter: ShootingPlanner,
                  params: ShootContactParams, common: CommonContactParams,
                  table: TableGeometry, robot: RobotParams,
-                 opponent: OpponentTracker | None = None) -> None:
+                 opponent: OpponentTracker | None = None,
+                 kinematics: IiwaKinematics | None = None) -> None:
         super().__init__(model, speed, common, table, robot)
         self.shooter = shooter
         self.params = params
         self.opponent = opponent
+        self.kinematics = kinematics
 
     def reset(self) -> None:
         super().reset()
@@ -574,6 +599,22 @@ class ShootContactPlanner(_Base):
             return blocking_energy(a, puck[:2], v, t_contact, t, tracker, self.table)
 
         return extra
+
+    def _posture_ratio(self, mallet: MalletState, angle: float) -> float:
+        """Speed along ``angle`` [rad] the arm's present configuration gives at the mallet, over
+        the one the speed map's configuration there gives (in (0, 1]; 1 when unknown).
+
+        The map holds the arm in its striking posture; an arm still elsewhere (at the start,
+        after the move home) is slower, and a shot planned at the map's speed arrives late.
+        """
+        configuration = getattr(self.speed, "configuration", None)
+        limit = getattr(self.speed, "dq_limit", None)
+        if self.kinematics is None or mallet.q is None or configuration is None or limit is None:
+            return 1.0
+        d = np.array([math.cos(angle), math.sin(angle)])
+        ref = weighted_speed(self.kinematics.ee_jacobian(configuration(mallet.pos)), d, limit)
+        now = weighted_speed(self.kinematics.ee_jacobian(np.asarray(mallet.q, dtype=float)), d, limit)
+        return float(np.clip(now / ref, 0.05, 1.0)) if ref > 0.0 else 1.0
 
     def _plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan:
         why = self._check(belief, mallet, t)
@@ -604,14 +645,26 @@ class ShootContactPlanner(_Base):
             if not np.any(window & inside):
                 return ContactPlan.invalid(self.mode, t, "puck not in the hit region within the window")
             return ContactPlan.invalid(self.mode, t, "puck unreachable within the window")
-        for k in cand[:3]:
+        i = tries = 0
+        while i < cand.size and tries < 3:
+            k = cand[i]
+            i, tries = i + 1, tries + 1
             choice = self.shooter.plan(s[k], self._blocking(s[k], float(path.t[k]), t))
             if not choice.valid:
                 continue
             pos, vel = contact_mallet_state(s[k, :2], np.array([choice.angle]), self.speed, self.table)
             vel = p.speed_fraction * vel
+            if p.posture_speed:
+                vel = self._posture_ratio(mallet, float(choice.angle)) * vel
             if not bool(self._reachable(mallet_now, pos, np.array([ahead[k]]))[0]):
                 continue
+            if p.reach_accel > 0.0 and not is_committed[k]:  # a committed contact stays
+                need = float(self._time_needed(mallet_now, mallet.vel, pos, vel, p.reach_accel)[0])
+                if need > p.reach_time_fraction * ahead[k]:
+                    # too soon for the run-up: try the first later contact with time enough
+                    later = np.flatnonzero(p.reach_time_fraction * ahead[cand[i:]] >= need)
+                    i = i + int(later[0]) if later.size else cand.size
+                    continue
             if not bool(self.box.contains(pos[0])) or not np.linalg.norm(vel[0]) > 0.0:
                 continue
             mean, _, touches = mallet_contact_batch(self.model, s[k][None], np.concatenate([pos, vel], axis=1))
@@ -1123,14 +1176,16 @@ class ModalContactPlanner:
     @classmethod
     def from_params(cls, model: PuckModel, speed: SpeedBound, shooter: ShootingPlanner | None,
                     params: ContactParams | None = None, table: TableGeometry | None = None,
-                    robot: RobotParams | None = None) -> ModalContactPlanner:
-        """All three planners from params/contact.yaml."""
+                    robot: RobotParams | None = None,
+                    kinematics: IiwaKinematics | None = None) -> ModalContactPlanner:
+        """All three planners from params/contact.yaml (``kinematics``: for the shot's
+        ``posture_speed``)."""
         params = params if params is not None else load_contact_params()
         table = table if table is not None else load_table()
         robot = robot if robot is not None else load_robot()
         c = params.common
         shoot = (ShootContactPlanner(model, speed, shooter, params.shoot, c, table, robot,
-                                     OpponentTracker(params.opponent))
+                                     OpponentTracker(params.opponent), kinematics)
                  if shooter is not None else None)
         return cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot),
                    PreparePlanner(model, speed, params.prepare, c, table, robot))

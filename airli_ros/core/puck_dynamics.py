@@ -99,10 +99,12 @@ class MalletState:
     Attributes:
         pos: (2,) [m] mallet centre (x, y).
         vel: (2,) [m/s] mallet velocity, assumed constant over a step.
+        q: (7,) [rad] the arm's joint positions this state comes from, when known.
     """
 
     pos: np.ndarray
     vel: np.ndarray
+    q: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pos", np.array(self.pos, dtype=float).reshape(2))

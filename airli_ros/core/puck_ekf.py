@@ -284,9 +284,17 @@ class PuckEKF:
 
     # ---- write side
     def reset(self, reason: ResetReason = ResetReason.EXTERNAL) -> None:
-        """Drop the belief; the next samples re-initialise it."""
+        """Drop the belief; the next samples re-initialise it.
+
+        An external reset (a new episode, whose clock may start again from 0) also forgets
+        the last sample's stamp, so the first samples are not held back as out of order.
+        """
         self._count_reset(reason)
         self._start_init()
+        if reason == ResetReason.EXTERNAL:
+            self._t_sample = None
+            self._out_of_order_run = 0
+            self._t_state = self._t_valid = math.nan
 
     def update(
         self,

@@ -936,6 +936,7 @@ class ShootingPlanner:
         self.config = config
         self.table = table
         self.box = box
+        self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._last: float | None = None
         self._r = table.puck_radius + table.mallet_radius
@@ -954,8 +955,9 @@ class ShootingPlanner:
                    seed=params.sampler_seed)
 
     def reset(self) -> None:
-        """Forget the warm start."""
+        """Forget the warm start; the sampler's noise starts over from its seed."""
         self._last = None
+        self._rng = np.random.default_rng(self._seed)
 
     def plan(self, puck_state: np.ndarray,
              extra_energy: Callable[[np.ndarray], np.ndarray] | None = None) -> ShotChoice:

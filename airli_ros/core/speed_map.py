@@ -42,6 +42,7 @@ __all__ = [
     "SpeedMapConfig",
     "SpeedMap",
     "max_speed_lp",
+    "weighted_speed",
     "build_speed_map",
     "load_speed_map",
     "main",
@@ -105,6 +106,27 @@ def max_speed_lp(
     if res.status != 0 or res.x is None:
         return 0.0, np.zeros(n)
     return float(res.x[-1]), np.asarray(res.x[:n])
+
+
+def weighted_speed(J_ee: np.ndarray, direction_xy: np.ndarray, dq_limit: np.ndarray) -> float:
+    """EE speed along a table-plane direction when the joint velocities are the limit-weighted
+    least-norm solution of ``J_ee dq = (d, 0)`` scaled to the first bound (a cheap stand-in for
+    :func:`max_speed_lp`, at most its value; 0 at a singular ``J_ee``).
+
+    Args:
+        J_ee: linear EE Jacobian (3, 7) [m/rad].
+        direction_xy: direction (2,) in the table plane (normalised here).
+        dq_limit: joint velocity bounds (7,) [rad/s].
+    """
+    d = np.asarray(direction_xy, dtype=float)
+    d = d / np.linalg.norm(d)
+    w = np.asarray(dq_limit, dtype=float) ** 2
+    try:
+        dq = (J_ee * w).T @ np.linalg.solve((J_ee * w) @ J_ee.T, np.array([d[0], d[1], 0.0]))
+    except np.linalg.LinAlgError:
+        return 0.0
+    worst = float(np.max(np.abs(dq) / np.asarray(dq_limit, dtype=float)))
+    return 1.0 / worst if worst > 0.0 and math.isfinite(worst) else 0.0
 
 
 class SpeedMap:
@@ -206,6 +228,12 @@ class SpeedMap:
         v0 = w00 * c[..., 0] + w01 * c[..., 1] + w10 * c[..., 2] + w11 * c[..., 3]
         v1 = w00 * c[..., 4] + w01 * c[..., 5] + w10 * c[..., 6] + w11 * c[..., 7]
         return v0 + ta * (v1 - v0)
+
+    @property
+    def dq_limit(self) -> np.ndarray | None:
+        """(7,) [rad/s] joint velocity bounds the map was built with (None if not recorded)."""
+        lim = self.meta.get("dq_limit")
+        return None if lim is None else np.asarray(lim, dtype=float)
 
     def configuration(self, pos_xy: np.ndarray) -> np.ndarray:
         """Grid configuration (7,) [rad] nearest to ``pos_xy`` (a seed for IK)."""

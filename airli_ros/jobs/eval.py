@@ -92,6 +92,8 @@ def run_episodes(task: str, episodes: int, seed: int, player_kind: str, *, progr
         s = seed + i
         obs = sim.reset(task, s)
         start = (float(obs.puck_pos_table[0]), float(obs.puck_pos_table[1]))
+        if hasattr(player, "reseed"):  # the episode's noise from its own seed
+            player.reseed(s)
         player.reset(player_obs(obs, "iiwa_1", table))
         times: list[float] = []
         tr: dict[str, list] = {"puck": [], "mallet": []}

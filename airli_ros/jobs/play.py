@@ -130,15 +130,14 @@ def play_match(
             break
     bar.close()
     st = obs.status
-    winner = ""
-    if st.score["iiwa_1"] != st.score["iiwa_2"]:
-        winner = "iiwa_1" if st.score["iiwa_1"] > st.score["iiwa_2"] else "iiwa_2"
+    winner = sim.referee.winner  # the higher score, and a penalty sum within the rule's bound
     result = MatchResult(
         seconds=float(obs.t),
         score=dict(st.score), faults=dict(st.faults), penalty=dict(st.penalty),
         penalty_by_type={k: dict(v) for k, v in st.penalty_by_type.items()},
         violations={k: dict(v) for k, v in st.violations.items()},
-        compute_ms={n: {"mean": 1e3 * float(np.mean(c)), "max": 1e3 * float(np.max(c))}
+        compute_ms={n: {"mean": 1e3 * float(np.mean(c)) if c else 0.0,
+                        "max": 1e3 * float(np.max(c)) if c else 0.0}
                     for n, c in compute.items()},
         events=events, winner=winner,
     )
