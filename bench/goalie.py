@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from airli_ros.core.geometry import load_robot, load_table  # noqa: E402
 from airli_ros.core.kinematics import IiwaKinematics  # noqa: E402
-from airli_ros.jobs.players import BaselinePlayer, player_obs, sim_command  # noqa: E402
+from airli_ros.jobs.players import BaselinePlayer, Player, player_obs, sim_command  # noqa: E402
 from sim_bridge.sim import AirHockeySim  # noqa: E402
 
 STARTS = ((-0.4, 0.0), (-0.4, 0.3), (-0.6, -0.2))  # [m] puck at the shot, table frame
@@ -38,6 +38,7 @@ BANKS = (-1, 0, 1)                                 # off the -y rim, direct, off
 class _Still:
     """The far robot holding its home pose."""
 
+    name = "still"
     command_lead = 0.0
 
     def reset(self, obs) -> None:  # type: ignore[no-untyped-def]
@@ -47,8 +48,8 @@ class _Still:
         return self._q, np.zeros(7)
 
 
-def shoot(sim: AirHockeySim, opponent, start, speed: float, aim_y: float, bank: int,  # type: ignore[no-untyped-def]
-          seconds: float) -> str:
+def shoot(sim: AirHockeySim, opponent: Player, start: tuple[float, float], speed: float,
+          aim_y: float, bank: int, seconds: float) -> str:
     """'goal', 'blocked' or 'none' for one shot against ``opponent`` (a player of iiwa_2)."""
     table = sim.table
     obs = sim.reset("match", 0)

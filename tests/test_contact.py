@@ -121,8 +121,8 @@ def test_shot_contact_geometry_timing_and_commitment(planners: ModalContactPlann
 
 def test_shot_contact_time_is_the_first_in_the_hit_region() -> None:
     position_only = replace(CP.shoot, reach_accel=0.0)  # the run-up rule: the next test
-    shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), position_only, CP.common,
-                                TABLE, ROBOT)
+    shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), position_only,
+                                CP.common, TABLE, ROBOT)
     # puck coming back slowly into the hit region from beyond it; the mallet waits close by
     b = belief([1.55, 0.0, -0.6, 0.0])
     plan = shoot.plan(b, MalletState([1.25, 0.0], [0.0, 0.0]), 0.0)

@@ -1,4 +1,4 @@
-"""bench/goalie.py: a shot's outcome against the built-in opponent and against one standing still."""
+"""bench/goalie.py: a shot's outcome against the built-in opponent and one standing still."""
 
 from __future__ import annotations
 

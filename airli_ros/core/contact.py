@@ -126,14 +126,15 @@ class ShootContactParams:
                                   doc="mallet speed at the contact, fraction of the speed bound")
     reach_accel: float = param(
         0.0, unit="m/s^2", lo=0.0, hi=100.0,
-        doc="> 0: the shot's contact state must be reachable time-optimally with this acceleration "
-            "from the mallet's state; an earlier contact that is not waits for a later one (0: off)")
+        doc="> 0: the shot's contact state must be reachable time-optimally with this "
+            "acceleration from the mallet's state; an earlier contact that is not waits for a "
+            "later one (0: off)")
     reach_time_fraction: float = param(0.8, unit="-", lo=0.1, hi=1.0,
                                        doc="... within this fraction of the time left")
     posture_speed: bool = param(
-        False, doc="scale the shot's mallet speed by the speed the arm's present configuration gives "
-                   "at the mallet against the speed map's configuration there (below 1 until the arm "
-                   "is in its striking posture)")
+        False, doc="scale the shot's mallet speed by the speed the arm's present configuration "
+                   "gives at the mallet against the speed map's configuration there (below 1 "
+                   "until the arm is in its striking posture)")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min:
@@ -612,8 +613,9 @@ class ShootContactPlanner(_Base):
         if self.kinematics is None or mallet.q is None or configuration is None or limit is None:
             return 1.0
         d = np.array([math.cos(angle), math.sin(angle)])
-        ref = weighted_speed(self.kinematics.ee_jacobian(configuration(mallet.pos)), d, limit)
-        now = weighted_speed(self.kinematics.ee_jacobian(np.asarray(mallet.q, dtype=float)), d, limit)
+        kin = self.kinematics
+        ref = weighted_speed(kin.ee_jacobian(configuration(mallet.pos)), d, limit)
+        now = weighted_speed(kin.ee_jacobian(np.asarray(mallet.q, dtype=float)), d, limit)
         return float(np.clip(now / ref, 0.05, 1.0)) if ref > 0.0 else 1.0
 
     def _plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan:

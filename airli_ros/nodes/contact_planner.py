@@ -115,8 +115,8 @@ class ContactPlannerNode(Node):
         robot = load_robot()
         cfg = load_agent_config()
         self.kin = IiwaKinematics(robot)
-        self.planner = build_contact_planner(cfg, make_puck_model(cfg.puck_model, table), table, robot,
-                                             self.kin)
+        model = make_puck_model(cfg.puck_model, table)
+        self.planner = build_contact_planner(cfg, model, table, robot, self.kin)
         self._names = tuple(self.topics.joint_names)
         self._belief: _Belief | None = None
         self._mode = Mode.HOME
