@@ -8,9 +8,6 @@ common:
   path_dt: 0.02             # [s] puck path prediction step of the shot planner (mean of the belief)
   reach_speed: 1.5          # [m/s] mean mallet speed assumed for "reachable in time"
   reach_slack: 0.02         # [m] distance the mallet covers at once
-  reach_accel: 0.0          # [m/s^2] > 0: defend / prepare contacts must also be reachable as a time-optimal
-                            #     move to the contact state with this acceleration (0: position test only)
-  reach_time_fraction: 0.8  # [-] ... within this fraction of the time left
   commit_min: 0.04          # [s] the previous contact time is kept while at least this far ahead
   mallet_margin: 0.01       # [m] kept inside the mallet box (rims minus radius, EE bounds); at least the
                             #     mallet MPC's bound_margin (control.yaml), which refuses a contact outside its own box

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -13,13 +10,9 @@ import pytest
 
 from airli_ros.core.geometry import load_table
 from airli_ros.core.modes import Mode
+from benches import load_bench
 
-ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("contact_sim", ROOT / "bench" / "contact_sim.py")
-assert _spec is not None and _spec.loader is not None
-cs = importlib.util.module_from_spec(_spec)
-sys.modules["contact_sim"] = cs
-_spec.loader.exec_module(cs)
+cs = load_bench("contact_sim", "contact_sim")
 
 TABLE = load_table()
 R = TABLE.puck_radius + TABLE.mallet_radius

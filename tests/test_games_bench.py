@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("games_bench", ROOT / "bench" / "games.py")
-assert _spec is not None and _spec.loader is not None
-games = importlib.util.module_from_spec(_spec)
-sys.modules["games_bench"] = games
-_spec.loader.exec_module(games)
+from benches import load_bench
+
+games = load_bench("games")
 
 
 def _task(episodes: int, successes: int, penalty: float, ee: int = 0, jp: int = 0

@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
 
 from airli_ros.core.geometry import load_robot, load_table
 from airli_ros.core.kinematics import IiwaKinematics
 from airli_ros.jobs.players import BaselinePlayer
+from benches import load_bench
 from sim_bridge.sim import AirHockeySim
 
-ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("goalie_bench", ROOT / "bench" / "goalie.py")
-assert _spec is not None and _spec.loader is not None
-goalie = importlib.util.module_from_spec(_spec)
-sys.modules["goalie_bench"] = goalie
-_spec.loader.exec_module(goalie)
+goalie = load_bench("goalie")
 
 
 @pytest.fixture(scope="module")

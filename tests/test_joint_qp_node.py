@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import gc
-import importlib.util
 import math
 import os
 import sys
@@ -63,6 +62,7 @@ from airli_ros.nodes.joint_qp import (
     load_joint_qp_node_params,
     main,
 )
+from benches import load_bench
 
 pytestmark = pytest.mark.ros
 
@@ -474,11 +474,7 @@ def test_pause_start_stop_services() -> None:
 
 
 def test_lockstep_closed_loop_with_the_bridge_hits_a_target() -> None:
-    spec = importlib.util.spec_from_file_location("strike_bench", ROOT / "bench" / "strike.py")
-    assert spec is not None and spec.loader is not None
-    strike = importlib.util.module_from_spec(spec)
-    sys.modules["strike_bench"] = strike
-    spec.loader.exec_module(strike)
+    strike = load_bench("strike")
     bench = strike.GraphStrikeBench(seed=0)
     try:
         c_pos = np.array([TABLE.base_offset_x - 0.45, 0.1])

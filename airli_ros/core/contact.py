@@ -99,11 +99,6 @@ class CommonContactParams:
     commit_min: float = param(0.04, unit="s", lo=0.0, hi=1.0,
                               doc="keep the previous contact time while it is at least this far ahead")
     mallet_margin: float = param(0.005, unit="m", lo=0.0, hi=0.2, doc="kept inside the mallet box")
-    reach_accel: float = param(0.0, unit="m/s^2", lo=0.0, hi=100.0,
-                               doc="> 0: a contact state must also be reachable with this acceleration "
-                                   "(time-optimal per axis, from the mallet's state); 0: position only")
-    reach_time_fraction: float = param(0.8, unit="-", lo=0.1, hi=1.0,
-                                       doc="... within this fraction of the time left")
     lock_time: float = param(0.12, unit="s", lo=0.0, hi=1.0,
                              doc="a valid plan whose contact is closer than this is held unchanged")
     lock_tolerance: float = param(0.02, unit="m", lo=0.0, hi=0.5,
@@ -173,7 +168,7 @@ class DefendParams:
     reach_accel: float = param(0.0, unit="m/s^2", lo=0.0, hi=100.0,
                                doc="> 0: a defend contact state not reachable with this acceleration "
                                    "(time-optimal per axis from the mallet's state) costs w_unreached more; "
-                                   "0: off (common.reach_accel still applies as a hard check)")
+                                   "0: off")
     reach_time_fraction: float = param(0.8, unit="-", lo=0.1, hi=1.0,
                                        doc="... within this fraction of the time left")
     w_unreached: float = param(10.0, unit="-", lo=0.0, hi=1e6,
@@ -514,22 +509,12 @@ class _Base:
             return float(prev.t_contact)
         return None
 
-    def _reachable(self, mallet_now: np.ndarray, targets: np.ndarray, dt_ahead: np.ndarray,
-                   target_vel: np.ndarray | None = None, mallet_vel: np.ndarray | None = None,
-                   accel: float | None = None, time_fraction: float | None = None) -> np.ndarray:
-        """Contacts the mallet can make in time: within ``reach_speed`` on average and, with
-        ``target_vel`` and an acceleration > 0 (``accel`` [m/s^2], default ``reach_accel``), a
-        time-optimal move to the contact state within ``time_fraction`` (default
-        ``reach_time_fraction``) of the time left."""
+    def _reachable(self, mallet_now: np.ndarray, targets: np.ndarray, dt_ahead: np.ndarray) -> np.ndarray:
+        """Contact points the mallet can get to in time: within ``reach_speed`` on average.
+        (The planners' time-optimal rules for the contact state use :meth:`_time_needed`.)"""
         c = self.common
-        a_max = c.reach_accel if accel is None else accel
-        fraction = c.reach_time_fraction if time_fraction is None else time_fraction
         d = np.linalg.norm(targets - mallet_now[None], axis=-1)
-        ok = d <= c.reach_speed * dt_ahead + c.reach_slack
-        if target_vel is None or a_max <= 0.0:
-            return ok
-        return ok & (self._time_needed(mallet_now, mallet_vel, targets, target_vel, a_max)
-                     <= fraction * dt_ahead)
+        return d <= c.reach_speed * dt_ahead + c.reach_slack
 
     @staticmethod
     def _time_needed(mallet_now: np.ndarray, mallet_vel: np.ndarray | None, targets: np.ndarray,
@@ -837,14 +822,15 @@ class DefendPlanner(_Sampled):
         puck = path.states[idx][k_t]
         pos, mean, cov, touches = self._evaluate(puck, a, vel)
         ahead = path.t[idx][k_t] - t
-        feasible = (touches & self.box.contains(pos) & self._reachable(mallet_now, pos, ahead, vel, mallet_vel)
-                    & self._speed_ok(pos, vel))
+        near = self._reachable(mallet_now, pos, ahead)
+        feasible = touches & self.box.contains(pos) & near & self._speed_ok(pos, vel)
         p = self.params
         cost = self.candidate_cost(mean, cov, vel) + p.w_late * ahead
         if p.reach_accel > 0.0:
             # a contact state out of time-optimal reach is met late or with the mallet still
             # coming forward: the puck rebounds instead of being absorbed
-            reached = self._reachable(mallet_now, pos, ahead, vel, mallet_vel, p.reach_accel, p.reach_time_fraction)
+            need = self._time_needed(mallet_now, mallet_vel, pos, vel, p.reach_accel)
+            reached = near & (need <= p.reach_time_fraction * ahead)
             cost = cost + p.w_unreached * ~reached
         b = self._choose(cost, feasible)
         if b is None:
@@ -1051,7 +1037,6 @@ class PreparePlanner(_Sampled):
         if self.resting_in_hold_box(np.asarray(belief.mean, dtype=float)):
             return ContactPlan.invalid(self.mode, t, "puck comes to rest in the hit region: left alone")
         mallet_now = np.asarray(mallet.pos, dtype=float).reshape(2)
-        mallet_vel = np.asarray(mallet.vel, dtype=float).reshape(2)
         path = self._path(belief, t + p.t_max, self._committed_time(t))
         x_lo, x_hi = self._puck_x
         idx = self._times(path, t, p.t_min, p.t_max, x_lo, min(x_hi, self.table.base_offset_x),
@@ -1072,7 +1057,7 @@ class PreparePlanner(_Sampled):
             pos, mean, cov, touches = self._evaluate(puck, a, vel)
             ahead = float(path.t[k] - t)
             feasible = (touches & self.box.contains(pos) & (pos[:, 0] <= p.mallet_x_max)
-                        & self._reachable(mallet_now, pos, np.full(a.size, ahead), vel, mallet_vel)
+                        & self._reachable(mallet_now, pos, np.full(a.size, ahead))
                         & self._speed_ok(pos, vel))
             cost = np.full(a.size, np.inf)
             f = np.flatnonzero(feasible)
