@@ -31,9 +31,9 @@ graph runs the same callbacks on the same data in the same order.
    endpoints of one process match when they are created. Whether a subscription holds
    a message therefore depends only on what was published and taken before.
 2. The executor (:class:`LockstepExecutor`) runs one callback at a time in a fixed
-   order: batches that visit the nodes in order, each node's due ROS-time timers, then
-   its subscriptions, each taking one message. Which callback runs next is thus a
-   function of the callbacks run before it.
+   order: batches that visit the nodes in order, each node's subscriptions, each
+   taking every queued message, then its due ROS-time timers. Which callback runs
+   next is thus a function of the callbacks run before it.
 3. Time is the recorded clock only: nodes run on ``/clock``; the player publishes
    the next step only once the graph has settled (a batch found nothing to do); timers
    on wall-clock time (diagnostics) are never run here (they only feed /diagnostics).
@@ -162,13 +162,18 @@ class LockstepExecutor:
     """Runs nodes' callbacks in a fixed order, in batches, until the graph is quiet.
 
     A batch visits the nodes in the order they were added; for each node, first every
-    timer on the ROS clock that is due (creation order), then every subscription
-    that holds a message (creation order), taking one message each. A message a
-    callback publishes is therefore taken later in the same batch or in the next one,
-    always at the same point for the same history (delivery inside one process is
-    synchronous). Subscriptions are polled by trying a take, which costs a few
-    microseconds per subscription, where building an rclpy wait set costs about
-    60 us per entity on every wait.
+    subscription that holds messages (creation order), taking all of them in arrival
+    order, then every timer on the ROS clock that is due (creation order). A node's
+    tick thus sees everything published before it, as the in-process agent does: the
+    period's last joint state and mocap sample (the bridge publishes a whole period's
+    samples, then /clock), and the outputs the upstream nodes (added before it)
+    computed at this tick. (Taking one message per batch with the timers first made
+    every tick run on the period's *first* joint state, 12-16 ms old, and each stage
+    on the previous stage's output of the tick before.) A message a callback publishes
+    is taken later in the same batch or in the next one, always at the same point for
+    the same history (delivery inside one process is synchronous). Subscriptions are
+    polled by trying a take, which costs a few microseconds per subscription, where
+    building an rclpy wait set costs about 60 us per entity on every wait.
 
     Only subscriptions and ROS-time timers run: wall-clock timers (diagnostics,
     status) would make the order depend on the wall clock, and nothing in the graph
@@ -233,16 +238,17 @@ class LockstepExecutor:
 
         count = 0
         for sub in list(node.subscriptions):
-            with sub.handle:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            if taken is None:
-                continue
-            if sub._callback_type is Subscription.CallbackType.MessageOnly:
-                sub.callback(taken[0])
-            else:
-                sub.callback(*taken)
-            count += 1
-            self._wait_probes()
+            while True:  # every queued message, oldest first (KEEP_LAST depths honoured)
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                if sub._callback_type is Subscription.CallbackType.MessageOnly:
+                    sub.callback(taken[0])
+                else:
+                    sub.callback(*taken)
+                count += 1
+                self._wait_probes()
         return count
 
     def run_batch(self) -> int:
@@ -257,9 +263,9 @@ class LockstepExecutor:
         """
         count = 0
         for node in self._nodes:
+            count += self._run_subscriptions(node)  # inputs (and /clock) first
             if not self.subscriptions_only:
                 count += self._run_timers(node)
-            count += self._run_subscriptions(node)
         if count:
             self.callbacks += count
             self.batches += 1
