@@ -30,7 +30,8 @@ shoot:
   posture_speed: true       # true: the mallet speed is scaled by what the arm's present configuration
                             #     gives at the mallet against the speed map's (striking) configuration there;
                             #     with reach_accel 12: hit 43/60 -> 49/60 on seeds 1000-1059, 68 -> 78 of
-                            #     100 on 2000-2099 (the arm starts in the challenge's slower pose)
+                            #     100 on 2000-2099 (the arm starts in the challenge's slower pose). The same
+                            #     ratio scales reach_accel (the run-up): 77 -> 85 of 100 on 2000-2099
 
 defend:
   t_min: 0.2                # [s] earliest intercept, from now (time for the mallet to get set)

@@ -197,6 +197,34 @@ def test_shot_speed_is_what_the_present_arm_configuration_gives() -> None:
         CP.shoot.speed_fraction * SPEED.max_speed(blind.mallet_pos, blind.angle), rel=1e-9)
 
 
+def test_a_slower_arm_configuration_gets_a_longer_run_up() -> None:
+    """The run-up rule's acceleration is scaled by the same posture ratio as the speed: from the
+    challenge's start pose the same puck is met later than from the striking configuration, at a
+    contact state reachable at ratio * reach_accel."""
+    from airli_ros.core.kinematics import IiwaKinematics
+
+    if not hasattr(SPEED, "configuration"):
+        pytest.skip("the analytic speed bound holds no arm configurations")
+    kin = IiwaKinematics(ROBOT)
+    params = replace(CP.shoot, posture_speed=True, reach_accel=12.0, reach_time_fraction=0.8)
+    shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), params, CP.common,
+                                TABLE, ROBOT, kinematics=kin)
+    b = belief([1.1, -0.2, 0.0, 0.0])
+    striking = MalletState(HOME.pos, HOME.vel, q=SPEED.configuration(HOME.pos))
+    start = MalletState(HOME.pos, HOME.vel, q=ROBOT.q_home_array)
+    ready = shoot.plan(b, striking, 0.0)
+    shoot.reset()
+    late = shoot.plan(b, start, 0.0)
+    assert ready.valid and late.valid, (ready.reason, late.reason)
+    ratio = shoot._posture_ratio(start, late.angle)
+    assert ratio < 0.8
+    need = float(shoot._time_needed(HOME.pos, HOME.vel, late.mallet_pos[None],
+                                    late.mallet_vel[None], ratio * 12.0)[0])
+    assert 0.8 * late.t_contact >= need - 1e-9
+    assert 0.8 * (late.t_contact - CP.common.path_dt) < need + 0.05  # not much later than needed
+    assert late.t_contact >= ready.t_contact + 0.06
+
+
 def test_unreachable_puck_gives_no_plan() -> None:
     slow = replace(CP.common, reach_speed=0.05)
     shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), CP.shoot, slow, TABLE, ROBOT)

@@ -13,7 +13,8 @@ at least ``commit_min`` ahead, so the contact does not recede tick after tick.
   mallet can get there in time (with ``reach_accel``: also reach the contact state
   time-optimally, else a later contact); the angle comes from :class:`ShootingPlanner`
   (energy model) and the mallet speed from the speed bound, scaled (``posture_speed``)
-  by what the arm's present configuration gives against the map's striking posture.
+  by what the arm's present configuration gives against the map's striking posture;
+  the run-up's acceleration is scaled by the same ratio.
 * **Defend**: candidates are intercept times on the path in our half x contact
   normals facing the incoming puck x mallet velocities (a polar grid); each is scored
   on the mallet mode's post-contact puck: vx near a small positive target, small vy,
@@ -129,7 +130,8 @@ class ShootContactParams:
     posture_speed: bool = param(
         False, doc="scale the shot's mallet speed by the speed the arm's present configuration "
                    "gives at the mallet against the speed map's configuration there (below 1 "
-                   "until the arm is in its striking posture)")
+                   "until the arm is in its striking posture); the run-up's reach_accel is "
+                   "scaled by the same ratio")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min:
@@ -641,12 +643,14 @@ class ShootContactPlanner(_Base):
                 continue
             pos, vel = contact_mallet_state(s[k, :2], np.array([choice.angle]), self.speed, self.table)
             vel = p.speed_fraction * vel
-            if p.posture_speed:
-                vel = self._posture_ratio(mallet, float(choice.angle)) * vel
+            # an arm still off its striking configuration is slower: in speed and in run-up
+            ratio = self._posture_ratio(mallet, float(choice.angle)) if p.posture_speed else 1.0
+            vel = ratio * vel
             if not bool(self._reachable(mallet_now, pos, np.array([ahead[k]]))[0]):
                 continue
             if p.reach_accel > 0.0 and not is_committed[k]:  # a committed contact stays
-                need = float(self._time_needed(mallet_now, mallet.vel, pos, vel, p.reach_accel)[0])
+                accel = ratio * p.reach_accel
+                need = float(self._time_needed(mallet_now, mallet.vel, pos, vel, accel)[0])
                 if need > p.reach_time_fraction * ahead[k]:
                     # too soon for the run-up: try the first later contact with time enough
                     later = np.flatnonzero(p.reach_time_fraction * ahead[cand[i:]] >= need)
