@@ -10,3 +10,7 @@ shoot_in_prepare: false   # prepare task: make SHOOT plans (same)
 prepare_in_defend: true   # defend task: make PREPARE plans (false: once the puck is stopped it is left alone)
 prepare_for_shoot: true  # prepare task: a SHOOT mode that may not shoot plans PREPARE (the planner leaves a puck
                          #   coming to rest in the task's box alone; false: it goes home)
+defend_for_shoot: true    # defend task: a SHOOT mode that may not shoot plans DEFEND while the puck slides toward
+                          #   our end (false: it goes home; a slow puck then drifts past the task's box:
+                          #   with the posture-scaled defend reach, defend on 2000-2099 95 -> 97)
+defend_for_shoot_vx: 0.05 # [m/s] ... faster than this (puck vx < -this, base frame)

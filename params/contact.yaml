@@ -64,6 +64,9 @@ defend:
                             #     from the mallet's state costs w_unreached more (0: off)
   reach_time_fraction: 0.8  # [-] ... within this fraction of the time left
   w_unreached: 10.0         # [-] cost of a contact state reachable in position only
+  posture_reach: true       # true: reach_accel is scaled by what the arm's present configuration gives at the
+                            #     mallet against the speed map's configuration there (mean along x and y): the
+                            #     arm starts in the challenge's slower pose (defend on 2000-2099: 92 -> 95)
 
 prepare:
   t_min: 0.25               # [s] earliest contact, from now

@@ -122,3 +122,18 @@ def test_task_mode_table(task: str | None, mode: Mode, planned: Mode) -> None:
     assert task_mode(cfg, task, mode) == planned
     # without prepare_for_shoot a SHOOT the prepare task may not make goes home, as in defend
     assert task_mode(replace(cfg, prepare_for_shoot=False), "prepare", Mode.SHOOT) == Mode.HOME
+
+
+@pytest.mark.parametrize("vx, planned", [
+    (-0.3, Mode.DEFEND),   # a slow puck still sliding toward our end is stopped
+    (-0.04, Mode.HOME),    # within defend_for_shoot_vx of rest: left alone
+    (0.2, Mode.HOME),      # moving away
+    (math.nan, Mode.HOME),  # no valid belief
+])
+def test_a_sliding_puck_the_defend_task_may_not_shoot_is_defended(vx: float, planned: Mode) -> None:
+    cfg = load_agent_config()
+    assert cfg.defend_for_shoot and cfg.defend_for_shoot_vx == pytest.approx(0.05)
+    assert task_mode(cfg, "defend", Mode.SHOOT, vx) == planned
+    assert task_mode(replace(cfg, defend_for_shoot=False), "defend", Mode.SHOOT, vx) == Mode.HOME
+    assert task_mode(cfg, "hit", Mode.SHOOT, vx) == Mode.SHOOT  # the other tasks as before
+    assert task_mode(cfg, "prepare", Mode.SHOOT, vx) == Mode.PREPARE

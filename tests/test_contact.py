@@ -216,7 +216,7 @@ def test_a_slower_arm_configuration_gets_a_longer_run_up() -> None:
     shoot.reset()
     late = shoot.plan(b, start, 0.0)
     assert ready.valid and late.valid, (ready.reason, late.reason)
-    ratio = shoot._posture_ratio(start, late.angle)
+    ratio = shoot._posture_ratio(start, (late.angle,))
     assert ratio < 0.8
     need = float(shoot._time_needed(HOME.pos, HOME.vel, late.mallet_pos[None],
                                     late.mallet_vel[None], ratio * 12.0)[0])
@@ -286,6 +286,36 @@ def test_defend_contact_state_is_reachable_with_the_reach_acceleration() -> None
             reached += _state_reach_time(plan, HOME, d.reach_accel) <= d.reach_time_fraction * plan.t_contact + 1e-9
         counts.append(reached)
     assert counts[0] >= 9 and counts[0] >= counts[1] + 2, counts
+
+
+def test_defend_reach_is_judged_for_the_arm_configuration_it_has() -> None:
+    """With ``posture_reach`` the defend's time-optimal reach rule uses reach_accel scaled by the
+    posture ratio (mean along x and y): 1 in the speed map's configuration, below 1 in the
+    challenge's start pose, where the chosen contact states are reachable at the scaled
+    acceleration at least as often as the unscaled rule's choices are."""
+    from airli_ros.core.kinematics import IiwaKinematics
+
+    if not hasattr(SPEED, "configuration"):
+        pytest.skip("the analytic speed bound holds no arm configurations")
+    kin = IiwaKinematics(ROBOT)
+    d = replace(CP.defend, posture_reach=True)
+    striking = MalletState(HOME.pos, HOME.vel, q=SPEED.configuration(HOME.pos))
+    start = MalletState(HOME.pos, HOME.vel, q=ROBOT.q_home_array)
+    aware = DefendPlanner(MODEL, SPEED, d, CP.common, TABLE, ROBOT, kinematics=kin)
+    blind = DefendPlanner(MODEL, SPEED, replace(d, posture_reach=False), CP.common, TABLE, ROBOT,
+                          kinematics=kin)
+    assert aware._posture_ratio(striking, (0.0, 0.5 * math.pi)) == pytest.approx(1.0)
+    ratio = aware._posture_ratio(start, (0.0, 0.5 * math.pi))
+    assert 0.3 < ratio < 0.9
+    slow = ratio * d.reach_accel
+    counts = [0, 0]
+    for start_state in _defend_starts(12):
+        for i, planner in enumerate((aware, blind)):
+            planner.reset()
+            plan = planner.plan(belief(list(start_state)), start, 0.0)
+            assert plan.valid, plan.reason
+            counts[i] += _state_reach_time(plan, HOME, slow) <= d.reach_time_fraction * plan.t_contact + 1e-9
+    assert counts[0] >= counts[1] + 1, counts
 
 
 # the prepare task's success box (params/referee.yaml, table x in (-0.8, -0.2], |y| < 0.39105), base frame

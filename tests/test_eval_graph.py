@@ -52,7 +52,8 @@ class HintRun:
     task_after_reject: str
 
 
-def _script(initial_task: str) -> HintRun:
+def _script(initial_task: str, puck: tuple[tuple[float, float], tuple[float, float]] = SHOOTABLE
+            ) -> HintRun:
     ctx = Context()
     rclpy.init(args=[], context=ctx)
     topics = dataclasses.replace(load_topics(), puck_state="/evg_test/puck/state",
@@ -81,8 +82,8 @@ def _script(initial_task: str) -> HintRun:
                 ns += STEP_NS
                 clock_pub.publish(Clock(clock=ns_to_stamp(ns)))
                 puck_pub.publish(puck_state_to_msg(PuckStateData(
-                    t=ns / 1e9, frame_id=topics.base_frame, pos=np.array(SHOOTABLE[0]),
-                    vel=np.array(SHOOTABLE[1]), yaw=0.0, cov=np.eye(4) * 1e-6,
+                    t=ns / 1e9, frame_id=topics.base_frame, pos=np.array(puck[0]),
+                    vel=np.array(puck[1]), yaw=0.0, cov=np.eye(4) * 1e-6,
                     mode=PuckState.MODE_FREE, valid=True, gated_count=0, reset_count=0)))
                 executor.settle()
             modes[name] = list(got)
@@ -114,6 +115,17 @@ def test_mode_selector_holds_shoot_back_in_defend_and_prepare(task: str) -> None
     # a value that is no task is refused and the hint stays
     assert r.rejected and r.task_after_reject == "hit"
     assert all(m == Mode.SHOOT for m, _ in r.modes["after golf"])
+
+
+def test_mode_selector_defends_a_sliding_puck_the_defend_task_may_not_shoot() -> None:
+    """The node applies the agent's rule: in the defend task a SHOOT whose puck still slides
+    toward our end (vx -0.3 m/s, below -defend_for_shoot_vx) is published as DEFEND."""
+    r = _script("defend", ((0.90, 0.10), (-0.3, 0.0)))
+    hinted = r.modes["defend"]
+    assert len(hinted) >= PHASE_STEPS // 2 - 1 and r.held > 0
+    held = [(m, reason) for m, reason in hinted if reason.startswith("SHOOT held back (task defend)")]
+    assert held and all(m == Mode.DEFEND for m, _ in held)
+    assert all(m != Mode.SHOOT for m, _ in hinted)
 
 
 @pytest.fixture(scope="module")

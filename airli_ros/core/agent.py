@@ -42,6 +42,10 @@ class AgentConfig:
     prepare_in_defend: bool = param(True, doc="defend task: PREPARE plans (False: a PREPARE mode goes home)")
     prepare_for_shoot: bool = param(True, doc="prepare task: a SHOOT mode that may not shoot plans PREPARE "
                                               "(False: it goes home)")
+    defend_for_shoot: bool = param(True, doc="defend task: a SHOOT mode that may not shoot plans DEFEND while "
+                                             "the puck slides toward our end (False: it goes home)")
+    defend_for_shoot_vx: float = param(0.05, unit="m/s", lo=0.0, hi=5.0,
+                                       doc="... faster than this (puck vx < -this)")
     planner_max_substep: float = param(0.08, unit="s", lo=1e-4, hi=0.1,
                                        doc="sub-step of the contact planners' own puck model")
 
@@ -68,7 +72,7 @@ def strikes(mode: Mode) -> bool:
     return mode in (Mode.SHOOT, Mode.DEFEND)
 
 
-def task_mode(config: AgentConfig, task: str | None, mode: Mode) -> Mode:
+def task_mode(config: AgentConfig, task: str | None, mode: Mode, puck_vx: float = math.nan) -> Mode:
     """The mode the contact planner plans for in ``task`` (the agent and the node ask this).
 
     A SHOOT the task does not allow (:func:`shoot_allowed`), and a PREPARE in the defend
@@ -76,10 +80,16 @@ def task_mode(config: AgentConfig, task: str | None, mode: Mode) -> Mode:
     defend episode is won by leaving it there. In the prepare task a SHOOT that is not
     allowed plans PREPARE instead (``prepare_for_shoot``): the selector's hit region is
     wider than the task's success box, and the prepare planner leaves alone a puck that
-    comes to rest inside that box.
+    comes to rest inside that box. In the defend task a SHOOT whose puck still slides
+    toward our end (``puck_vx`` [m/s], base frame, below ``-defend_for_shoot_vx``) plans
+    DEFEND (``defend_for_shoot``): left alone, a slow puck drifts past the task's box.
     """
     if mode == Mode.SHOOT and not shoot_allowed(config, task):
-        return Mode.PREPARE if task == "prepare" and config.prepare_for_shoot else Mode.HOME
+        if task == "prepare" and config.prepare_for_shoot:
+            return Mode.PREPARE
+        if task == "defend" and config.defend_for_shoot and puck_vx < -config.defend_for_shoot_vx:
+            return Mode.DEFEND
+        return Mode.HOME
     if mode == Mode.PREPARE and task == "defend" and not config.prepare_in_defend:
         return Mode.HOME
     return mode
@@ -283,7 +293,8 @@ class Agent:
                                                puck_pos=belief.mean[:2], puck_vel=belief.mean[2:]))
         self.counters.by_mode[decision.mode.name] += 1
         m_now = mallet if mallet is not None else MalletState(self._home.copy(), np.zeros(2))
-        plan_mode = task_mode(s.config, self._task, decision.mode)
+        plan_mode = task_mode(s.config, self._task, decision.mode,
+                              float(belief.mean[2]) if belief.valid else math.nan)
         plan = s.planner.plan(plan_mode, belief, m_now, t)
         if plan.valid:
             res = s.mpc.plan(m_now.pos, m_now.vel,

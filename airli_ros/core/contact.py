@@ -41,6 +41,7 @@ bounds). Nothing here raises after construction.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
@@ -175,6 +176,9 @@ class DefendParams:
                                        doc="... within this fraction of the time left")
     w_unreached: float = param(10.0, unit="-", lo=0.0, hi=1e6,
                                doc="cost of a contact state the mallet reaches only in position in time")
+    posture_reach: bool = param(
+        False, doc="scale reach_accel by the speed the arm's present configuration gives at the "
+                   "mallet against the speed map's configuration there (mean along x and y)")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min or self.rest_x_max <= self.rest_x_min:
@@ -376,11 +380,13 @@ class _Base:
     holds: bool = True  # strikes are held in their last lock_time (pushes are replanned)
 
     def __init__(self, model: PuckModel, speed: SpeedBound, common: CommonContactParams,
-                 table: TableGeometry, robot: RobotParams) -> None:
+                 table: TableGeometry, robot: RobotParams,
+                 kinematics: IiwaKinematics | None = None) -> None:
         self.model = model
         self.speed = speed
         self.common = common
         self.table = table
+        self.kinematics = kinematics
         self.box = MalletBox.from_facts(table, robot, common.mallet_margin)
         self.r_contact = table.puck_radius + table.mallet_radius
         x_lim, y_lim = table.puck_bounds_table()
@@ -529,6 +535,29 @@ class _Base:
             min_time_double_integrator(mallet_now[0], v0[0], targets[:, 0], target_vel[:, 0], a_axis),
             min_time_double_integrator(mallet_now[1], v0[1], targets[:, 1], target_vel[:, 1], a_axis))
 
+    def _posture_ratio(self, mallet: MalletState, angles: Sequence[float]) -> float:
+        """Speed the arm's present configuration gives at the mallet over the one the speed
+        map's configuration there gives, along ``angles`` [rad] (mean; in (0, 1]; 1 when
+        unknown: no kinematics, joint positions or map configurations).
+
+        The map holds the arm in its striking posture; an arm still elsewhere (at the start,
+        after the move home) is slower, and a contact planned at the map's speeds comes late.
+        """
+        configuration = getattr(self.speed, "configuration", None)
+        limit = getattr(self.speed, "dq_limit", None)
+        if self.kinematics is None or mallet.q is None or configuration is None or limit is None:
+            return 1.0
+        kin = self.kinematics
+        j_ref = kin.ee_jacobian(configuration(mallet.pos))
+        j_now = kin.ee_jacobian(np.asarray(mallet.q, dtype=float))
+        ratios = []
+        for a in angles:
+            d = np.array([math.cos(a), math.sin(a)])
+            ref = weighted_speed(j_ref, d, limit)
+            ratios.append(float(np.clip(weighted_speed(j_now, d, limit) / ref, 0.05, 1.0))
+                          if ref > 0.0 else 1.0)
+        return float(np.mean(ratios))
+
     def _finite_plan(self, plan: ContactPlan) -> ContactPlan:
         """Last line of defence: a plan with a non-finite number or outside the box is dropped."""
         nums = np.concatenate([plan.mallet_pos, plan.mallet_vel, plan.puck_pos, plan.puck_vel_after,
@@ -564,11 +593,10 @@ class ShootContactPlanner(_Base):
                  table: TableGeometry, robot: RobotParams,
                  opponent: OpponentTracker | None = None,
                  kinematics: IiwaKinematics | None = None) -> None:
-        super().__init__(model, speed, common, table, robot)
+        super().__init__(model, speed, common, table, robot, kinematics)
         self.shooter = shooter
         self.params = params
         self.opponent = opponent
-        self.kinematics = kinematics
 
     def reset(self) -> None:
         super().reset()
@@ -587,23 +615,6 @@ class ShootContactPlanner(_Base):
             return blocking_energy(a, puck[:2], v, t_contact, t, tracker, self.table)
 
         return extra
-
-    def _posture_ratio(self, mallet: MalletState, angle: float) -> float:
-        """Speed along ``angle`` [rad] the arm's present configuration gives at the mallet, over
-        the one the speed map's configuration there gives (in (0, 1]; 1 when unknown).
-
-        The map holds the arm in its striking posture; an arm still elsewhere (at the start,
-        after the move home) is slower, and a shot planned at the map's speed arrives late.
-        """
-        configuration = getattr(self.speed, "configuration", None)
-        limit = getattr(self.speed, "dq_limit", None)
-        if self.kinematics is None or mallet.q is None or configuration is None or limit is None:
-            return 1.0
-        d = np.array([math.cos(angle), math.sin(angle)])
-        kin = self.kinematics
-        ref = weighted_speed(kin.ee_jacobian(configuration(mallet.pos)), d, limit)
-        now = weighted_speed(kin.ee_jacobian(np.asarray(mallet.q, dtype=float)), d, limit)
-        return float(np.clip(now / ref, 0.05, 1.0)) if ref > 0.0 else 1.0
 
     def _plan(self, belief: PuckBelief, mallet: MalletState, t: float) -> ContactPlan:
         why = self._check(belief, mallet, t)
@@ -644,7 +655,7 @@ class ShootContactPlanner(_Base):
             pos, vel = contact_mallet_state(s[k, :2], np.array([choice.angle]), self.speed, self.table)
             vel = p.speed_fraction * vel
             # an arm still off its striking configuration is slower: in speed and in run-up
-            ratio = self._posture_ratio(mallet, float(choice.angle)) if p.posture_speed else 1.0
+            ratio = self._posture_ratio(mallet, (float(choice.angle),)) if p.posture_speed else 1.0
             vel = ratio * vel
             if not bool(self._reachable(mallet_now, pos, np.array([ahead[k]]))[0]):
                 continue
@@ -744,8 +755,9 @@ class DefendPlanner(_Sampled):
     mode = Mode.DEFEND
 
     def __init__(self, model: PuckModel, speed: SpeedBound, params: DefendParams,
-                 common: CommonContactParams, table: TableGeometry, robot: RobotParams) -> None:
-        super().__init__(model, speed, common, table, robot)
+                 common: CommonContactParams, table: TableGeometry, robot: RobotParams,
+                 kinematics: IiwaKinematics | None = None) -> None:
+        super().__init__(model, speed, common, table, robot, kinematics)
         self.params = params
         self.path_dt = params.path_dt
         sp = np.linspace(0.0, params.speed_max, params.n_speeds + 1)[1:]
@@ -800,7 +812,10 @@ class DefendPlanner(_Sampled):
         a = np.repeat(normals.reshape(-1), nv)
         vel = np.tile(self._vel_grid, (nt * nn, 1))
         mallet_vel = np.asarray(mallet.vel, dtype=float).reshape(2)
-        best = self._score(path, idx, k_t, a, vel, mallet_now, t, mallet_vel)
+        # an arm off its striking configuration is slower to get set: along x and y alike
+        accel = p.reach_accel * (self._posture_ratio(mallet, (0.0, 0.5 * math.pi))
+                                 if p.posture_reach else 1.0)
+        best = self._score(path, idx, k_t, a, vel, mallet_now, t, mallet_vel, accel)
         if best is None:
             return ContactPlan.invalid(self.mode, t, "no feasible defend contact")
         # local refinement around the coarse best: finer normals and mallet velocities
@@ -808,7 +823,7 @@ class DefendPlanner(_Sampled):
         a2 = np.repeat(_angle_wrap(ab + self._normal_fine), self._vel_fine.shape[0])
         v2 = np.tile(vb[None] + self._vel_fine, (self._normal_fine.size, 1))
         k2 = np.full(a2.size, kb)
-        fine = self._score(path, idx, k2, a2, v2, mallet_now, t, mallet_vel)
+        fine = self._score(path, idx, k2, a2, v2, mallet_now, t, mallet_vel, accel)
         if fine is not None and fine[3] < best[3]:
             best = fine
         kb, ab, vb, cost, pos, after = best
@@ -820,9 +835,10 @@ class DefendPlanner(_Sampled):
             reason=f"defend at {path.t[k] - t:.2f} s, puck after ({after[0]:.2f}, {after[1]:.2f}) m/s")
 
     def _score(self, path: _Path, idx: np.ndarray, k_t: np.ndarray, a: np.ndarray, vel: np.ndarray,
-               mallet_now: np.ndarray, t: float, mallet_vel: np.ndarray,
+               mallet_now: np.ndarray, t: float, mallet_vel: np.ndarray, accel: float,
                ) -> tuple[int, float, np.ndarray, float, np.ndarray, np.ndarray] | None:
-        """Best feasible candidate: (time slot, normal angle, mallet vel, cost, mallet pos, puck vel after)."""
+        """Best feasible candidate: (time slot, normal angle, mallet vel, cost, mallet pos, puck vel
+        after); ``accel`` [m/s^2] is the time-optimal reach rule's acceleration."""
         puck = path.states[idx][k_t]
         pos, mean, cov, touches = self._evaluate(puck, a, vel)
         ahead = path.t[idx][k_t] - t
@@ -833,7 +849,7 @@ class DefendPlanner(_Sampled):
         if p.reach_accel > 0.0:
             # a contact state out of time-optimal reach is met late or with the mallet still
             # coming forward: the puck rebounds instead of being absorbed
-            need = self._time_needed(mallet_now, mallet_vel, pos, vel, p.reach_accel)
+            need = self._time_needed(mallet_now, mallet_vel, pos, vel, accel)
             reached = near & (need <= p.reach_time_fraction * ahead)
             cost = cost + p.w_unreached * ~reached
         b = self._choose(cost, feasible)
@@ -1170,7 +1186,7 @@ class ModalContactPlanner:
                     robot: RobotParams | None = None,
                     kinematics: IiwaKinematics | None = None) -> ModalContactPlanner:
         """All three planners from params/contact.yaml (``kinematics``: for the shot's
-        ``posture_speed``)."""
+        ``posture_speed`` and the defend's ``posture_reach``)."""
         params = params if params is not None else load_contact_params()
         table = table if table is not None else load_table()
         robot = robot if robot is not None else load_robot()
@@ -1178,7 +1194,7 @@ class ModalContactPlanner:
         shoot = (ShootContactPlanner(model, speed, shooter, params.shoot, c, table, robot,
                                      OpponentTracker(params.opponent), kinematics)
                  if shooter is not None else None)
-        return cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot),
+        return cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot, kinematics),
                    PreparePlanner(model, speed, params.prepare, c, table, robot))
 
     def observe_opponent(self, t: float, pos: np.ndarray | None) -> None:

@@ -317,7 +317,8 @@ class ModeSelectorNode(Node):
                                    f"{held:.3f} s: {decision.reason}")
             self._entered_t = t
         mode, reason = decision.mode, decision.reason
-        planned = task_mode(self.agent_config, self._task, mode)  # as Agent.step
+        vx = float(b.vel[0]) if b is not None and b.valid else math.nan
+        planned = task_mode(self.agent_config, self._task, mode, vx)  # as Agent.step
         if planned != mode:
             self._diag.increment(f"{mode.name.lower()}_held")
             mode, reason = planned, f"{mode.name} held back (task {self._task}): {reason}"
