@@ -21,8 +21,9 @@ at least ``commit_min`` ahead, so the contact does not recede tick after tick.
   a penalty on the probability of vx < -vx_tolerance (toward our goal) and on a rest
   position (free slide of the mean) outside our half's middle band, and a cost
   ``w_unreached`` on a contact state (position and the retreating velocity that
-  absorbs the puck) the mallet cannot reach time-optimally at ``reach_accel``: met
-  with the mallet still coming forward, the puck rebounds toward the opponent.
+  absorbs the puck) the mallet cannot reach time-optimally at ``reach_accel`` (scaled,
+  ``posture_reach``, by what the arm's present configuration gives): met with the
+  mallet still coming forward, the puck rebounds toward the opponent.
 * **Prepare**: candidates (contact times x contact angles x mallet speeds along the
   normal) are scored by where the post-contact puck comes to rest (:class:`RestSlide`:
   free slide with rim bounces, at a few speed factors) against the task's box, with a

@@ -24,7 +24,8 @@ the in-process agent applies :meth:`airli_ros.core.agent.Agent.set_task`: in the
 defend and prepare tasks a shot fails the task, so unless params/agent.yaml says
 ``shoot_in_defend`` / ``shoot_in_prepare``, a SHOOT decision of the state machine is
 published as HOME (reason ``SHOOT held back (task ...)``; counter ``shoot_held``), or
-as PREPARE in the prepare task with ``prepare_for_shoot``, and likewise a PREPARE in
+as PREPARE in the prepare task with ``prepare_for_shoot``, or as DEFEND in the defend
+task while the puck slides toward our end (``defend_for_shoot``), and likewise a PREPARE in
 the defend task goes HOME unless ``prepare_in_defend`` (``prepare_held``):
 :func:`airli_ros.core.agent.task_mode` decides for all of them.
 The state machine itself runs unchanged.
