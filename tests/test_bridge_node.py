@@ -617,6 +617,40 @@ def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
         assert option in out
 
 
+def test_a_future_cut_short_by_ctrl_c_is_not_reported() -> None:
+    """A Ctrl-C can land inside rclpy's ``Future.__init__``; the half-built Future's failing
+    ``__del__`` is dropped (no traceback on a clean stop), other unraisables still reach the
+    previous hook."""
+    import gc
+
+    from rclpy.task import Future
+
+    from airli_ros.nodes.common import quiet_interrupted_futures
+
+    previous = sys.unraisablehook
+    seen: list[object] = []
+    try:
+        sys.unraisablehook = seen.append
+        quiet_interrupted_futures()
+        quiet_interrupted_futures()  # idempotent: one wrapper
+        assert getattr(sys.unraisablehook, "_airli_quiet_futures", False)
+        half = Future.__new__(Future)  # as if __init__ was interrupted before its first field
+        del half
+        gc.collect()
+        assert seen == []
+
+        class Other:
+            def __del__(self) -> None:
+                raise AttributeError("a real bug")
+
+        other = Other()
+        del other
+        gc.collect()
+        assert len(seen) == 1 and "a real bug" in str(getattr(seen[0], "exc_value", ""))
+    finally:
+        sys.unraisablehook = previous
+
+
 def test_console_entry_point_stops_cleanly_on_ctrl_c() -> None:
     env = dict(os.environ, ROS_DOMAIN_ID=str((int(os.environ.get("ROS_DOMAIN_ID", "0")) + 50) % 200))
     proc = subprocess.Popen(

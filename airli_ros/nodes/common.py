@@ -46,6 +46,7 @@ from airli_ros.core.params import from_mapping
 
 __all__ = [
     "add_node_arguments",
+    "quiet_interrupted_futures",
     "QOS_SENSOR",
     "QOS_SENSOR_SUB",
     "QOS_COMMAND",
@@ -654,6 +655,35 @@ class BackgroundSpinner:
             self.executor.remove_node(n)
 
 
+def _is_interrupted_future(unraisable: Any) -> bool:
+    """Whether an unraisable exception is rclpy's ``Future.__del__`` failing on a Future whose
+    ``__init__`` a Ctrl-C interrupted (its ``_exception`` was never set)."""
+    obj = getattr(unraisable, "object", None)
+    return (isinstance(getattr(unraisable, "exc_value", None), AttributeError)
+            and getattr(obj, "__qualname__", "") == "Future.__del__"
+            and getattr(obj, "__module__", "") == Future.__module__)
+
+
+def quiet_interrupted_futures() -> None:
+    """Drop the "Exception ignored in Future.__del__" report of a Future cut short by Ctrl-C.
+
+    rclpy's signal handler chains to Python's, so the KeyboardInterrupt of a Ctrl-C can land
+    inside ``rclpy.task.Future.__init__`` (one is made per spin slice); the half-built
+    Future then fails in ``__del__`` and Python prints a traceback on an otherwise clean
+    stop. Every other unraisable exception still goes to the previous hook. Idempotent.
+    """
+    previous = sys.unraisablehook
+    if getattr(previous, "_airli_quiet_futures", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if not _is_interrupted_future(unraisable):
+            previous(unraisable)
+
+    hook._airli_quiet_futures = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
+
+
 def run_node(
     node_factory: Callable[[], Node | Sequence[Node]], args: Sequence[str] | None = None
 ) -> int:
@@ -669,6 +699,7 @@ def run_node(
         Process exit status: 0 on a clean stop (Ctrl-C, SIGTERM, shutdown), 2 when
         the configuration was rejected.
     """
+    quiet_interrupted_futures()
     rclpy.init(args=list(args) if args is not None else None)
     nodes: list[Node] = []
     try:
