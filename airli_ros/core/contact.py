@@ -388,6 +388,7 @@ class _Base:
         self.common = common
         self.table = table
         self.kinematics = kinematics
+        self._posture_jacobians: tuple[MalletState, np.ndarray, np.ndarray] | None = None
         self.box = MalletBox.from_facts(table, robot, common.mallet_margin)
         self.r_contact = table.puck_radius + table.mallet_radius
         x_lim, y_lim = table.puck_bounds_table()
@@ -543,14 +544,19 @@ class _Base:
 
         The map holds the arm in its striking posture; an arm still elsewhere (at the start,
         after the move home) is slower, and a contact planned at the map's speeds comes late.
+        The two Jacobians are taken once per mallet state (a tick's candidates share them).
         """
         configuration = getattr(self.speed, "configuration", None)
         limit = getattr(self.speed, "dq_limit", None)
         if self.kinematics is None or mallet.q is None or configuration is None or limit is None:
             return 1.0
-        kin = self.kinematics
-        j_ref = kin.ee_jacobian(configuration(mallet.pos))
-        j_now = kin.ee_jacobian(np.asarray(mallet.q, dtype=float))
+        cached = self._posture_jacobians
+        if cached is None or cached[0] is not mallet:
+            kin = self.kinematics
+            cached = (mallet, kin.ee_jacobian(configuration(mallet.pos)),
+                      kin.ee_jacobian(np.asarray(mallet.q, dtype=float)))
+            self._posture_jacobians = cached
+        _, j_ref, j_now = cached
         ratios = []
         for a in angles:
             d = np.array([math.cos(a), math.sin(a)])
@@ -655,11 +661,11 @@ class ShootContactPlanner(_Base):
                 continue
             pos, vel = contact_mallet_state(s[k, :2], np.array([choice.angle]), self.speed, self.table)
             vel = p.speed_fraction * vel
+            if not bool(self._reachable(mallet_now, pos, np.array([ahead[k]]))[0]):
+                continue
             # an arm still off its striking configuration is slower: in speed and in run-up
             ratio = self._posture_ratio(mallet, (float(choice.angle),)) if p.posture_speed else 1.0
             vel = ratio * vel
-            if not bool(self._reachable(mallet_now, pos, np.array([ahead[k]]))[0]):
-                continue
             if p.reach_accel > 0.0 and not is_committed[k]:  # a committed contact stays
                 accel = ratio * p.reach_accel
                 need = float(self._time_needed(mallet_now, mallet.vel, pos, vel, accel)[0])
