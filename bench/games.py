@@ -8,7 +8,8 @@ eval and play jobs' own loops, ``airli_ros.jobs.eval.run_episodes`` and
   out from the tuning seeds 1000-1099). Success rate (targets: hit >= 0.90, defend >= 0.95,
   prepare >= 0.90); penalty points per episode, an episode being one 500-step penalty
   chunk (target <= 0.5); episodes with an EE-position / joint-position violation (target 0).
-* Matches against the built-in opponent (``baseline``), M matches of T sim minutes, seeds
+* Matches against the built-in opponent, the challenge's baseline agent
+  (``sim_bridge/baseline_opponent.py``), M matches of T sim minutes, seeds
   SEED .. SEED + M - 1: won / drawn / lost (target: won >= 90 %, the issue's 9 of 10),
   goals for / against, our penalty points per 500-step chunk (target <= 0.5), steps with an
   EE-position / joint-position violation (target 0).
@@ -55,7 +56,7 @@ SUCCESS_MIN = {"hit": 0.90, "defend": 0.95, "prepare": 0.90}  # [-] success rate
 PENALTY_PER_CHUNK_MAX = 0.5  # [points] mean per 500-step penalty chunk
 WIN_FRACTION_MIN = 0.9       # [-] matches won against the baseline (9 of 10)
 KINDS = ("ee_position", "joint_position")  # violations whose target is 0
-DEFAULTS = {"episodes": 100, "matches": 2, "minutes": 3.0, "self_play": 1}
+DEFAULTS = {"episodes": 100, "matches": 10, "minutes": 3.0, "self_play": 1}
 QUICK = {"episodes": 3, "matches": 1, "minutes": 0.3, "self_play": 1}
 
 

@@ -1,14 +1,16 @@
-"""Shots past the built-in opponent: how many shots from our half its goalkeeping lets in.
+"""Shots past the built-in opponents: how many shots from our half their goalkeeping lets in.
 
 The puck is set at a point of our hit region with a speed toward a point of the
-opponent's goal mouth, directly or banked off either side rim (mirror images), and the
-built-in opponent (``sim_bridge/opponent.py``, the match's far robot) plays it from rest
-at home. Each shot ends with a goal, a block (the puck comes back, vx < 0) or neither
-within ``--seconds``. A second row holds the opponent still at home (its mallet's cover
-of the mouth, no reaction), a reference for how much of the goalkeeping is its motion.
+opponent's goal mouth, directly or banked off either side rim (mirror images), and a
+built-in opponent plays it from rest at home: the challenge's baseline agent
+(``sim_bridge/baseline_opponent.py``, the match's default far robot) and the goalkeeper
+(``sim_bridge/opponent.py``: true puck state, re-targeted every tick). Each shot ends
+with a goal, a block (the puck comes back, vx < 0) or neither within ``--seconds``
+(mostly a puck turned aside that stays in the far half). A last row holds the far
+robot still at home (its mallet's cover of the mouth, no reaction), a reference for
+how much of the goalkeeping is its motion.
 
-No target: this measures the opponent, not airli (the issue's match target needs goals
-against it; see NOTES.md, session 6).
+No target: this measures the opponents, not airli (see NOTES.md, sessions 6 and 8).
 
 Usage: .venv/bin/python bench/goalie.py [--quick] [--speeds 1.5,2,3,4] [--seconds 2]
 """
@@ -80,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     starts = STARTS[:1] if args.quick else STARTS
     table = load_table()
     sim = AirHockeySim()
-    players = {"built-in opponent": BaselinePlayer(IiwaKinematics(load_robot()), table),
+    kin = IiwaKinematics(load_robot())
+    players = {"baseline": BaselinePlayer(kin, table, style="baseline"),
+               "goalie": BaselinePlayer(kin, table, style="goalie"),
                "still at home": _Still()}
     print(f"{'opponent':<18} {'speed':>6}  {'shots':>5} {'goals':>5} {'blocked':>7} {'none':>5}")
     for name, opponent in players.items():

@@ -1,11 +1,17 @@
-"""Built-in rule-based opponent, after the behaviour of the challenge's baseline agent.
+"""A rule-based goalkeeper for either robot, and the differential IK both built-in opponents use.
 
-It plays from its own base frame: waits at home (0.65, 0); smashes a slow puck in
-reach at ``smash_speed`` toward the far goal centre (wind up behind the puck on the
-goal line, then drive through it); defends by sliding along a defence line into
-the puck's predicted path; nudges a puck that stays slow and out of reach. The
-mallet path is a rate- and acceleration-limited point follower; joints come from
-differential IK (Jacobian pseudo-inverse, posture in the null space, height
+:class:`GoalieOpponent` plays from its own base frame: waits at home (0.65, 0);
+smashes a slow puck in reach at ``smash_speed`` toward the far goal centre (wind up
+behind the puck on the goal line, then drive through it); defends by sliding along a
+line just in front of its goal into the puck's predicted path; nudges a puck that
+stays slow and out of reach. It sees the true puck state and re-targets every tick,
+which makes it a far stronger keeper than the challenge's baseline agent
+(:mod:`sim_bridge.baseline_opponent`, the match's default opponent): no shot from our
+half gets past it (bench/goalie.py). ``airli puck collect`` uses it as the defender of
+its strike episodes; ``airli play --opponent goalie`` plays against it.
+
+The mallet path is a rate- and acceleration-limited point follower; joints come from
+:class:`MalletIk` (Jacobian pseudo-inverse, posture in the null space, height
 feedback), clipped inside the joint limits. Time comes from the caller.
 """
 
@@ -20,12 +26,12 @@ from airli_ros.core.geometry import RobotParams, TableGeometry
 from airli_ros.core.kinematics import IiwaKinematics
 from airli_ros.core.params import load_section, param
 
-__all__ = ["BaselineOpponentConfig", "BaselineOpponent", "load_opponent_config"]
+__all__ = ["GoalieConfig", "GoalieOpponent", "MalletIk", "load_goalie_config"]
 
 
 @dataclass(frozen=True)
-class BaselineOpponentConfig:
-    """Parameters of the rule-based opponent (own base frame, SI units)."""
+class GoalieConfig:
+    """Parameters of the goalkeeper (own base frame, SI units)."""
 
     home_xy: tuple[float, ...] = param((0.65, 0.0), unit="m", length=2, lo=-2, hi=3)
     smash_speed: float = param(1.2, unit="m/s", lo=0.1, hi=4.0)
@@ -49,13 +55,58 @@ class BaselineOpponentConfig:
     height_gain: float = param(20.0, unit="1/s", lo=0.0, hi=200.0)
 
 
-def load_opponent_config(path: str | Path = "opponent") -> BaselineOpponentConfig:
-    """Load :class:`BaselineOpponentConfig` from params/opponent.yaml."""
-    return load_section(BaselineOpponentConfig, path)
+def load_goalie_config(path: str | Path = "opponent_goalie") -> GoalieConfig:
+    """Load :class:`GoalieConfig` from params/opponent_goalie.yaml."""
+    return load_section(GoalieConfig, path)
 
 
-class BaselineOpponent:
-    """A rule-based player for either robot, in that robot's own base frame.
+class MalletIk:
+    """Joint commands that keep the arm's universal joint on a planned mallet path.
+
+    One step moves the commanded joints toward the mallet point ``p`` (velocity ``v``)
+    of the next tick: Jacobian pseudo-inverse of the mallet velocity plus position and
+    height feedback, a pull toward the home posture in the null space, joint speeds
+    scaled into ``joint_speed_fraction`` of their limits and positions clipped inside
+    the 0.95 limits less ``joint_margin``.
+
+    Args:
+        kinematics: the arm model (shared MJCF).
+        position_gain: [1/s] mallet position feedback (half of it is used here).
+        posture_gain: [1/s] null-space pull toward the home posture.
+        height_gain: [1/s] feedback holding the universal joint's height.
+        joint_margin: [-] extra fraction kept inside the 0.95 joint position limits.
+        joint_speed_fraction: [-] fraction of the joint velocity limits commanded at most.
+    """
+
+    def __init__(self, kinematics: IiwaKinematics, position_gain: float, posture_gain: float,
+                 height_gain: float, joint_margin: float, joint_speed_fraction: float) -> None:
+        self.kin = kinematics
+        robot = kinematics.robot
+        self._z = robot.ee_z_base
+        self._q_home = robot.q_home_array
+        self._gains = (position_gain, posture_gain, height_gain)
+        self._q_lim = robot.q_max * (robot.limit_fraction - joint_margin)
+        self._dq_lim = robot.dq_max * joint_speed_fraction
+
+    def step(self, q_cmd: np.ndarray, p: np.ndarray, v: np.ndarray,
+             dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) one tick ``dt`` after ``q_cmd``, toward mallet point ``p`` moving at ``v``."""
+        kp, kn, kz = self._gains
+        ee = self.kin.ee_position(q_cmd)
+        J = self.kin.ee_jacobian(q_cmd)
+        v3 = np.array([*(v + kp * (p - ee[:2]) * 0.5), kz * (self._z - ee[2])])
+        J_pinv = np.linalg.pinv(J, rcond=1e-4)
+        N = np.eye(7) - J_pinv @ J
+        dq = J_pinv @ v3 + N @ (kn * (self._q_home - q_cmd))
+        scale = np.max(np.abs(dq) / self._dq_lim)
+        if scale > 1.0:
+            dq /= scale
+        q_next = np.clip(q_cmd + dq * dt, -self._q_lim, self._q_lim)
+        return q_next, (q_next - q_cmd) / dt
+
+
+class GoalieOpponent:
+    """The rule-based goalkeeper for either robot, in that robot's own base frame.
 
     Args:
         config: behaviour parameters.
@@ -66,7 +117,7 @@ class BaselineOpponent:
 
     def __init__(
         self,
-        config: BaselineOpponentConfig,
+        config: GoalieConfig,
         kinematics: IiwaKinematics,
         table: TableGeometry,
         dt: float = 0.02,
@@ -83,8 +134,8 @@ class BaselineOpponent:
         self._contact = r
         self._x_min = self.robot.ee_x_min_base + config.ee_x_margin
         self._y_max = self.robot.ee_y_abs_max_base - config.ee_y_margin
-        self._q_lim = self.robot.q_max * (self.robot.limit_fraction - config.joint_margin)
-        self._dq_lim = self.robot.dq_max * config.joint_speed_fraction
+        self._ik = MalletIk(kinematics, config.position_gain, config.posture_gain,
+                            config.height_gain, config.joint_margin, config.joint_speed_fraction)
         self.reset(self.robot.q_home_array, 0.0)
 
     def reset(self, q: np.ndarray, t: float) -> None:
@@ -202,19 +253,7 @@ class BaselineOpponent:
         p_next = self._clip_xy(self._p + self._v * self.dt)
         self._v = (p_next - self._p) / self.dt
         self._p = p_next
-        # differential IK toward the next mallet point, height held, posture in the null space
-        ee = self.kin.ee_position(self._q_cmd)
-        J = self.kin.ee_jacobian(self._q_cmd)
-        v3 = np.array([*(self._v + c.position_gain * (self._p - ee[:2]) * 0.5),
-                       c.height_gain * (self.robot.ee_z_base - ee[2])])
-        J_pinv = np.linalg.pinv(J, rcond=1e-4)
-        N = np.eye(7) - J_pinv @ J
-        dq = J_pinv @ v3 + N @ (c.posture_gain * (self.robot.q_home_array - self._q_cmd))
-        scale = np.max(np.abs(dq) / self._dq_lim)
-        if scale > 1.0:
-            dq /= scale
-        q_next = np.clip(self._q_cmd + dq * self.dt, -self._q_lim, self._q_lim)
-        dq = (q_next - self._q_cmd) / self.dt
+        q_next, dq = self._ik.step(self._q_cmd, self._p, self._v, self.dt)
         self._q_cmd = q_next
         self._t = t
         return q_next.copy(), dq.copy()

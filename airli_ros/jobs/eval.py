@@ -36,8 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=("hit", "defend", "prepare"), required=True)
     p.add_argument("--episodes", type=int, default=20, help="number of episodes (default 20)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    p.add_argument("--player", choices=("airli", "baseline"), default="airli",
-                   help="who plays our robot")
+    p.add_argument("--player", choices=("airli", "baseline", "goalie"), default="airli",
+                   help="who plays our robot: the airli agent, the challenge's baseline agent "
+                        "(with the task's one tactic, as in the challenge), or the goalkeeper")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/eval-...)")
     p.add_argument("--graph", action="store_true",
                    help="play through the node graph over ROS (bridge in lockstep) instead of "
@@ -69,7 +70,7 @@ def _make_player(kind: str, kin, table, task: str | None = None):  # type: ignor
         from airli_ros.core.agent import AgentPlayer
 
         return AgentPlayer.default(task=task)
-    return BaselinePlayer(kin, table)
+    return BaselinePlayer(kin, table, style=kind, task=task)
 
 
 def run_episodes(task: str, episodes: int, seed: int, player_kind: str, *, progress: bool = True,

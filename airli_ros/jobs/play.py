@@ -15,17 +15,21 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["add_arguments", "run", "MatchResult", "play_match"]
+__all__ = ["add_arguments", "run", "MatchResult", "play_match", "PLAYERS"]
+
+PLAYERS = ("airli", "baseline", "goalie")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--minutes", type=float, default=3.0,
                    help="match length in sim minutes (default 3; 15 is the full match)")
     p.add_argument("--seed", type=int, default=0, help="seed of the match start")
-    p.add_argument("--ours", choices=("airli", "baseline"), default="airli",
-                   help="who plays our robot (iiwa_1): the airli agent or the rule-based baseline")
-    p.add_argument("--opponent", choices=("baseline", "airli"), default="baseline",
-                   help="who plays the far robot (iiwa_2)")
+    p.add_argument("--ours", choices=PLAYERS, default="airli",
+                   help="who plays our robot (iiwa_1): the airli agent, the challenge's "
+                        "baseline agent, or the goalkeeper")
+    p.add_argument("--opponent", choices=PLAYERS, default="baseline",
+                   help="who plays the far robot (iiwa_2); 'goalie' is a keeper far stronger "
+                        "than the baseline (true puck state, re-targets every tick)")
     p.add_argument("--out", type=Path, default=None,
                    help="output directory (default runs/play-<time>)")
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
@@ -66,7 +70,7 @@ def _make_player(kind: str, kin, table):  # type: ignore[no-untyped-def]
         from airli_ros.core.agent import AgentPlayer  # the full pipeline
 
         return AgentPlayer.default()
-    return BaselinePlayer(kin, table)
+    return BaselinePlayer(kin, table, style=kind)
 
 
 def play_match(

@@ -82,15 +82,34 @@ def sim_command(  # type: ignore[no-untyped-def]
 
 
 class BaselinePlayer:
-    """The built-in rule-based opponent as a player."""
+    """A built-in rule-based player: the challenge's baseline agent, or the goalkeeper.
 
-    name = "baseline"
+    Args:
+        kinematics: the arm model.
+        table: table geometry.
+        style: ``"baseline"`` (:mod:`sim_bridge.baseline_opponent`, params/opponent.yaml)
+            or ``"goalie"`` (:class:`sim_bridge.opponent.GoalieOpponent`,
+            params/opponent_goalie.yaml).
+        task: a single-skill task (``"hit"``, ``"defend"``, ``"prepare"``) the baseline
+            plays with that tactic only, as in the challenge; None: all tactics.
+    """
+
     command_lead = 0.0
 
-    def __init__(self, kinematics: IiwaKinematics, table: TableGeometry) -> None:
-        from sim_bridge.opponent import BaselineOpponent, load_opponent_config
+    def __init__(self, kinematics: IiwaKinematics, table: TableGeometry,
+                 style: str = "baseline", task: str | None = None) -> None:
+        if style == "baseline":
+            from sim_bridge.baseline_opponent import BaselineOpponent, load_opponent_config
 
-        self._impl = BaselineOpponent(load_opponent_config(), kinematics, table)
+            only = {"hit": "smash", "defend": "defend", "prepare": "prepare"}.get(task or "")
+            self._impl = BaselineOpponent(load_opponent_config(), kinematics, table, only=only)
+        elif style == "goalie":
+            from sim_bridge.opponent import GoalieOpponent, load_goalie_config
+
+            self._impl = GoalieOpponent(load_goalie_config(), kinematics, table)
+        else:
+            raise ValueError(f"style must be 'baseline' or 'goalie', not {style!r}")
+        self.name = style
 
     def reset(self, obs: PlayerObs) -> None:
         self._impl.reset(obs.q, obs.t)

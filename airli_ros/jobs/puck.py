@@ -310,7 +310,7 @@ class SimCollector:
 
     def __init__(self, config: CollectConfig, sim: AirHockeySim | None = None) -> None:
         from airli_ros.core.puck_dynamics import load_contact_settings
-        from sim_bridge.opponent import load_opponent_config
+        from sim_bridge.opponent import load_goalie_config
         from sim_bridge.sim import AirHockeySim
 
         self.config = config
@@ -323,7 +323,7 @@ class SimCollector:
         self._rims = np.array([i for i in range(m.ngeom) if m.geom(i).name.startswith("rim_")])
         self._dt = float(m.opt.timestep)
         self._n_agent = int(round(self.sim.agent_dt / self._dt))
-        self._player_config = load_opponent_config()
+        self._player_config = load_goalie_config()
         self._x_lim, self._y_lim = self.table.puck_bounds_table()
         settings = load_contact_settings()
         self._x_goal = self._x_lim + settings.out_tolerance
@@ -425,12 +425,12 @@ class SimCollector:
         """Run and record one episode of ``kind`` with draws from ``rng``."""
         import mujoco
 
-        from sim_bridge.opponent import BaselineOpponent
+        from sim_bridge.opponent import GoalieOpponent
         from sim_bridge.sim import JointCommand
 
         c, sim, table = self.config, self.sim, self.table
         sim.reset(c.task, int(rng.integers(_SEED_SPAN)))
-        player: StrikePlayer | BaselineOpponent | None = None
+        player: StrikePlayer | GoalieOpponent | None = None
         speed = math.nan
         durations = {"slide": c.slide_duration, "rim": c.rim_duration,
                      "strike": c.strike_duration}
@@ -449,7 +449,7 @@ class SimCollector:
                 if self._clear_of_mallets(p0):
                     break
             if kind == "strike":
-                player = BaselineOpponent(self._player_config, sim.kinematics, table,
+                player = GoalieOpponent(self._player_config, sim.kinematics, table,
                                           dt=sim.agent_dt)
         sim.set_puck(p0, v0, self._spin(rng))
         if player is not None:
