@@ -5,6 +5,7 @@
 clock_mode: realtime         # realtime | lockstep | fast
 task: match                  # first episode: hit | defend | prepare | match
 seed: 0                      # first episode's seed
+match_opponent: task         # who plays iiwa_2 in a match: task (referee.yaml: external) | external | baseline (the challenge's baseline agent, driven by the sim) | home
 autostart: true              # play after start-up and after each reset (else wait for ~/start)
 topics_file: topics_sim      # params/topics_sim.yaml, sections iiwa_1 and iiwa_2
 sim_params_file: bridge      # params/bridge.yaml

@@ -118,6 +118,7 @@ from airli_ros.nodes.convert import (
 )
 from sim_bridge.referee import TASKS, describe_violation
 from sim_bridge.sim import AirHockeySim, JointCommand, SimObservation, load_sim_config
+from sim_bridge.tasks import OPPONENTS
 
 __all__ = [
     "CLOCK_MODES",
@@ -150,6 +151,9 @@ class BridgeParams:
     clock_mode: str = param("realtime", choices=CLOCK_MODES, doc="how the physics advances")
     task: str = param("match", choices=TASKS, doc="task of the first episode")
     seed: int = param(0, lo=0, hi=2**31 - 1, doc="seed of the first episode")
+    match_opponent: str = param("task", choices=("task", *OPPONENTS),
+                                doc="who plays iiwa_2 in a match: task (referee.yaml's "
+                                    "match_opponent), external, baseline, home")
     autostart: bool = param(True, doc="play right after start-up and after each reset")
     topics_file: str = param("topics_sim", doc="topics file (one section per robot)")
     sim_params_file: str = param("bridge", doc="sim parameter file (sim, physics, controller)")
@@ -651,7 +655,9 @@ class BridgeNode(Node):
         if self._episodes > 0:  # the next episode starts one period after the last stamp
             self._origin_s += self.sim.t + self.sim.agent_dt
         try:
-            self.sim.reset(task, int(seed))
+            opponent = None if task != "match" or self.params.match_opponent == "task" \
+                else self.params.match_opponent
+            self.sim.reset(task, int(seed), opponent)
         except (AirliError, ValueError, TypeError) as exc:
             return False, f"sim reset failed: {exc}"
         self._rng = np.random.default_rng([int(seed), _MOCAP_STREAM])

@@ -3,7 +3,8 @@
 :class:`AirHockeySim` steps MuJoCo at 1 kHz. Robot ``iiwa_1`` (ours) always takes
 joint commands from :meth:`AirHockeySim.set_command`; ``iiwa_2`` does too when the
 task's opponent is ``"external"``, otherwise the sim drives it (``"figure8"``: the
-hit task's pattern, ``"home"``: holds the home pose). Every ``agent_dt`` of sim
+hit task's pattern, ``"home"``: holds the home pose, ``"baseline"``: the challenge's
+baseline agent, :mod:`sim_bridge.baseline_opponent`, from the true puck position). Every ``agent_dt`` of sim
 time the referee judges the step; its events place the puck (``restart_puck_table``)
 and send both robots home (``robots_home``).
 
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ from sim_bridge.referee import (
     load_referee_config,
 )
 from sim_bridge.scene import PhysicsConfig, build_model, scene_index
-from sim_bridge.tasks import TaskConfig, load_task_config, sample_task_start
+from sim_bridge.tasks import OPPONENTS, TaskConfig, load_task_config, sample_task_start
 
 __all__ = [
     "SimSettings",
@@ -210,6 +211,7 @@ class AirHockeySim:
         self.referee = Referee(self._referee_config, self.table, self.robot)
         self.kinematics = IiwaKinematics(self.robot)
         self._figure8 = FigureEightOpponent(self.kinematics, self.table, cfg.figure8)
+        self._baseline = None
         self._q_home = self.robot.q_home_array.copy()
         self._q_lim = self.robot.q_max.copy()
         self._dq_lim = self.robot.dq_max.copy()
@@ -277,7 +279,7 @@ class AirHockeySim:
 
     @property
     def opponent(self) -> str:
-        """How iiwa_2 is driven in the current task: "figure8", "home" or "external"."""
+        """How iiwa_2 is driven in the current task: "figure8", "home", "external" or "baseline"."""
         return self._opponent
 
     @property
@@ -285,14 +287,24 @@ class AirHockeySim:
         """[s] the control period."""
         return self._n_agent * self._dt
 
-    def reset(self, task: str = "match", seed: int = 0) -> SimObservation:
+    def reset(self, task: str = "match", seed: int = 0,
+              opponent: str | None = None) -> SimObservation:
         """Start ``task`` from its sampled start state; both robots settled at home.
 
+        Args:
+            task: hit | defend | prepare | match.
+            seed: seed of the start state.
+            opponent: who plays iiwa_2 (one of tasks.OPPONENTS); None: the task's own.
+
         Raises:
-            ConfigError: unknown task.
+            ConfigError: unknown task or opponent.
         """
+        if opponent is not None and opponent not in OPPONENTS:
+            raise ConfigError(f"unknown opponent {opponent!r}; use one of {', '.join(OPPONENTS)}")
         rng = np.random.default_rng(seed)
         start = sample_task_start(task, rng, self.table, self._task_config, self._referee_config)
+        if opponent is not None:
+            start = replace(start, opponent=opponent)
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         for sl in self._arm_q:
@@ -319,7 +331,18 @@ class AirHockeySim:
         if self._opponent == "figure8":
             self._figure8.reset(self._q_home, 0.0)
             self._drive_opponent(0.0)
+        elif self._opponent == "baseline":
+            self._baseline_opponent().reset(self._q_home, 0.0)
         return self.observe()
+
+    def _baseline_opponent(self):  # type: ignore[no-untyped-def]
+        """The baseline agent playing iiwa_2, made on first use."""
+        if self._baseline is None:
+            from sim_bridge.baseline_opponent import BaselineOpponent, load_opponent_config
+
+            self._baseline = BaselineOpponent(load_opponent_config(), self.kinematics,
+                                              self.table, dt=self.agent_dt)
+        return self._baseline
 
     # ---------------------------------------------------------------- commands
     def validate_command(self, robot: str, cmd: JointCommand) -> CommandResult:
@@ -484,16 +507,24 @@ class AirHockeySim:
             self._opponent_paused = True
 
     def _drive_opponent(self, t: float) -> None:
-        if self._opponent != "figure8":
+        if self._opponent not in ("figure8", "baseline"):
             return
         if t < self._homing_until[1]:
             return
-        if self._opponent_paused:
-            self._figure8.reset(self._q_home, t)
-            self._opponent_paused = False
         q_meas = self.data.qpos[self._arm_q[1]].copy()
-        q, dq = self._figure8.command(t, q_meas)
-        lead = self._figure8.config.command_lead
+        if self._opponent == "figure8":
+            if self._opponent_paused:
+                self._figure8.reset(self._q_home, t)
+            q, dq = self._figure8.command(t, q_meas)
+            lead = self._figure8.config.command_lead
+        else:
+            player = self._baseline_opponent()
+            if self._opponent_paused:
+                player.reset(q_meas, t)
+            puck = self.table.table_to_opponent_base(self.data.qpos[self._puck_q][:2])
+            q, dq = player.step(t, puck[:2], None, q_meas)
+            lead = self.agent_dt
+        self._opponent_paused = False
         cmd = JointCommand(q=q, dq=dq, t_target=t + lead)
         ok = (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
               and np.all(np.abs(q) <= self._q_lim) and np.all(np.abs(dq) <= self._dq_lim))

@@ -21,6 +21,9 @@ numbers live in params/referee.yaml (section ``tasks``; the lengths in the
   opponent "home".
 * match: puck at rest at |x| in match_x_abs_range, |y| <= match_y_abs_max on a
   random half; opponent "external".
+
+An opponent "baseline" is the challenge's baseline agent driven by the sim
+(:mod:`sim_bridge.baseline_opponent`).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from sim_bridge.referee import TASKS, RefereeConfig, load_referee_config
 
 __all__ = ["TASKS", "OPPONENTS", "TaskConfig", "TaskStart", "load_task_config", "sample_task_start"]
 
-OPPONENTS = ("figure8", "home", "external")
+OPPONENTS = ("figure8", "home", "external", "baseline")
 
 
 @dataclass(frozen=True)

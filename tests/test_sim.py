@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from airli_ros.core.errors import ConfigError
 from sim_bridge.sim import AirHockeySim, JointCommand, load_sim_config
 from sim_bridge.tasks import sample_task_start
 
@@ -281,3 +282,23 @@ def test_referee_fast_checks_equal_the_numpy_formula(sim: AirHockeySim) -> None:
         assert got == _violations_reference(state, rb)
         seen.add(got)
     assert len(seen) >= 12  # most combinations of the four types occurred
+
+
+def test_the_sim_can_drive_the_baseline_agent_as_the_far_robot(sim: AirHockeySim) -> None:
+    with pytest.raises(ConfigError, match="unknown opponent"):
+        sim.reset("match", 0, opponent="nobody")
+    obs = sim.reset("match", 0, opponent="baseline")
+    assert sim.opponent == "baseline"
+    # a puck at rest in the far robot's hit range: the baseline smashes it toward us
+    sim.set_puck(np.array([0.45, 0.1, 0.0]), np.zeros(3))
+    vx = []
+    for _ in range(150):
+        obs = sim.step({"iiwa_1": _hold(sim)})
+        vx.append(obs.puck_vel_table[0])
+    assert min(vx) < -0.5
+    # iiwa_2 takes no commands from outside while the sim drives it
+    assert not sim.validate_command("iiwa_2", _hold(sim)).accepted
+    assert sim.validate_command("iiwa_2", _hold(sim)).reason == "not_external"
+    # the task's own opponent again without the override
+    sim.reset("match", 0)
+    assert sim.opponent == "external"
