@@ -14,3 +14,6 @@ defend_for_shoot: true    # defend task: a SHOOT mode that may not shoot plans D
                           #   our end (false: it goes home; a slow puck then drifts past the task's box:
                           #   with the posture-scaled defend reach, defend on 2000-2099 95 -> 97)
 defend_for_shoot_vx: 0.05 # [m/s] ... faster than this (puck vx < -this, base frame)
+opponent_ignored_in: [hit]  # tasks whose far robot the shot planner ignores (contact.yaml opponent): against the hit
+                          #   task's figure eight aiming past it loses shots (hit 0.85 -> 0.74 on 2000-2099), against
+                          #   the baseline agent in a match it wins them (3-minute matches 7/10 -> 10/10 won)

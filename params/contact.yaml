@@ -112,7 +112,7 @@ prepare:
   path_dt: 0.04             # [s] puck path prediction step of this planner
 
 opponent:                   # the opponent's mallet (mocap OpponentMallet): shots aim past it
-  enabled: false            # true: shots aim past the opponent (measured worse on the hit task so far: see NOTES.md)
+  enabled: true             # shots aim past the opponent; not in the tasks of agent.yaml opponent_ignored_in
   velocity_window: 0.12     # [s] recent samples fitted by a straight line (position, velocity)
   max_age: 0.2              # [s] newest sample older than this: no prediction, no blocking
   max_horizon: 1.0          # [s] longest extrapolation ahead of the newest sample

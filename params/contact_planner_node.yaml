@@ -1,6 +1,7 @@
 # contact_planner node (airli_ros/nodes/contact_planner.py): ROS-side settings.
 # The planners' own parameters are params/contact.yaml and params/shooting.yaml.
 rate_hz: 50.0            # [Hz] planning rate on ROS time
+task: match              # task hint, read at start: in agent.yaml opponent_ignored_in tasks shots ignore the opponent
 topics_file: topics_sim  # topics file (one section per robot)
 robot: iiwa_1            # section of the topics file this node plays for
 joint_state_timeout_s: 0.1  # [s] joint states older than this: no plan (mallet state unknown)

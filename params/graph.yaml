@@ -79,7 +79,9 @@ nodes:
         # costs every subscriber about 10 % of a core in rclpy (0.1 ms a message), and with
         # four joint-state readers and five clock readers a 2-core machine is saturated
         # (late bridge ticks, late commands, limits broken). See NOTES.md.
-        params: {joint_state_rate_hz: 250.0, clock_rate_hz: 250.0}
+        # A match's far robot is the challenge's baseline agent, driven inside the bridge
+        # (match_opponent: external leaves iiwa_2 to a second node set, e.g. self-play).
+        params: {joint_state_rate_hz: 250.0, clock_rate_hz: 250.0, match_opponent: baseline}
   puck_estimator:
     module: airli_ros.nodes.puck_estimator
     namespace: "/{robot}"

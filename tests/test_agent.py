@@ -137,3 +137,22 @@ def test_a_sliding_puck_the_defend_task_may_not_shoot_is_defended(vx: float, pla
     assert task_mode(replace(cfg, defend_for_shoot=False), "defend", Mode.SHOOT, vx) == Mode.HOME
     assert task_mode(cfg, "hit", Mode.SHOOT, vx) == Mode.SHOOT  # the other tasks as before
     assert task_mode(cfg, "prepare", Mode.SHOOT, vx) == Mode.PREPARE
+
+
+@pytest.mark.parametrize(("task", "fed"), [("hit", False), ("match", True), (None, True)])
+def test_the_opponents_mallet_reaches_the_shot_planner_except_in_the_hit_task(
+        player: AgentPlayer, task: str | None, fed: bool) -> None:
+    agent = player.agent
+    agent.reset(0.0)
+    agent.set_task(task)
+    q = ROBOT.q_home_array.copy()
+    t = 0.0
+    for _ in range(10):
+        agent.step(AgentObs(puck_pos=np.array([1.0, 0.0, 0.0]), puck_stamp=t, q=q, dq=np.zeros(7),
+                            opponent_mallet=np.array([2.37, 0.05])), t)
+        t += 0.02
+    pred = agent.s.planner.opponent.predict(t, t + 0.3)
+    assert (pred is not None) == fed
+    if fed:
+        np.testing.assert_allclose(pred, [2.37, 0.05], atol=1e-9)
+    agent.set_task(None)

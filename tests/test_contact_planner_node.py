@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterator
@@ -11,13 +12,14 @@ import pytest
 import rclpy
 from airli_msgs.msg import ContactPlan, Mode, PuckState
 from rclpy.context import Context
+from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
 from airli_ros.core.geometry import load_robot
 from airli_ros.core.topics import load_topics
 from airli_ros.nodes.common import QOS_STATE, BackgroundSpinner, now_s
-from airli_ros.nodes.contact_planner import ContactPlannerNode
-from airli_ros.nodes.convert import PuckStateData, puck_state_to_msg
+from airli_ros.nodes.contact_planner import ContactPlannerNode, load_contact_node_params
+from airli_ros.nodes.convert import PoseData, PuckStateData, pose_to_msg, puck_state_to_msg
 
 pytestmark = pytest.mark.ros
 
@@ -111,3 +113,44 @@ def test_home_mode_gives_no_plan(graph) -> None:
     late = plans[len(plans) // 2:]
     assert late and not any(p.valid for p in late)
     assert all(p.mode == Mode.HOME for p in late)
+
+
+def _publish_opponent(drv, xy_table, frame, seconds=0.4) -> None:
+    pubs = drv.__dict__.setdefault("_pubs", {})
+    if "opp" not in pubs:
+        pubs["opp"] = drv.create_publisher(PoseStamped, TOPICS.opponent_mallet_pose, 10)
+        time.sleep(1.0)  # discovery
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        pubs["opp"].publish(pose_to_msg(PoseData(t=now_s(drv), frame_id=frame,
+                                                 pos=np.array([*xy_table, 0.0]),
+                                                 quat=np.array([0.0, 0.0, 0.0, 1.0]))))
+        time.sleep(0.01)
+
+
+def test_the_opponents_mallet_feeds_the_shot_planner(graph) -> None:
+    node, drv, got = graph
+    assert node.uses_opponent  # contact.yaml enables it, and a match uses it
+    before = node.diagnostics.count("opponent_samples")
+    _publish_opponent(drv, (0.86, 0.05), TOPICS.table_frame)
+    assert node.diagnostics.count("opponent_samples") - before >= 20
+    t = now_s(drv)
+    pred = node.planner.opponent.predict(t, t + 0.3)
+    assert pred is not None
+    # the mallet stands at table (0.86, 0.05): base (2.37, 0.05), still
+    np.testing.assert_allclose(np.asarray(pred)[:2], [2.37, 0.05], atol=0.01)
+    bad = node.diagnostics.count("bad_messages/opponent_frame")
+    _publish_opponent(drv, (0.86, 0.05), "world", seconds=0.2)
+    assert node.diagnostics.count("bad_messages/opponent_frame") > bad
+
+
+def test_the_hit_task_ignores_the_opponent() -> None:
+    ctx = Context()
+    rclpy.init(args=[], context=ctx)
+    try:
+        node = ContactPlannerNode(dataclasses.replace(load_contact_node_params(), task="hit"),
+                                  context=ctx)
+        assert not node.uses_opponent
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

@@ -24,7 +24,7 @@ from airli_ros.core.puck_dynamics import MalletState, PuckModel
 from airli_ros.core.puck_ekf import Belief, PuckEKF, load_estimator_config
 from airli_ros.core.vpsto import ContactTarget, MalletMPC, MpcConfig, MpcResult
 
-__all__ = ["AgentConfig", "shoot_allowed", "task_mode", "strikes", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
+__all__ = ["AgentConfig", "shoot_allowed", "opponent_used", "task_mode", "strikes", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
            "AgentObs", "AgentStep", "Agent", "AgentPlayer", "load_agent_config", "make_puck_model",
            "mallet_state"]
 
@@ -46,6 +46,8 @@ class AgentConfig:
                                              "the puck slides toward our end (False: it goes home)")
     defend_for_shoot_vx: float = param(0.05, unit="m/s", lo=0.0, hi=5.0,
                                        doc="... faster than this (puck vx < -this)")
+    opponent_ignored_in: tuple[str, ...] = param(
+        ("hit",), doc="tasks whose far robot is not fed to the shot planner (contact.yaml opponent)")
     planner_max_substep: float = param(0.08, unit="s", lo=1e-4, hi=0.1,
                                        doc="sub-step of the contact planners' own puck model")
 
@@ -61,6 +63,17 @@ def shoot_allowed(config: AgentConfig, task: str | None) -> bool:
     half), so they shoot only when ``shoot_in_defend`` / ``shoot_in_prepare`` say so.
     """
     return {"defend": config.shoot_in_defend, "prepare": config.shoot_in_prepare}.get(task or "", True)
+
+
+def opponent_used(config: AgentConfig, task: str | None) -> bool:
+    """Whether shots aim past the opponent's mallet in ``task`` (the agent and the node ask this).
+
+    The shot planner's opponent model (contact.yaml ``opponent``) extrapolates the
+    mallet on a straight line. Against the hit task's figure eight it loses shots
+    (NOTES.md), so that task is in ``opponent_ignored_in``; a match (or no task)
+    uses it when contact.yaml enables it.
+    """
+    return (task or "") not in config.opponent_ignored_in
 
 
 def strikes(mode: Mode) -> bool:
@@ -286,7 +299,7 @@ class Agent:
             s.ekf.update(obs.puck_stamp, np.asarray(obs.puck_pos, dtype=float)[:2], mallet=mallet,
                          t_now=t)
         belief = s.ekf.belief_at(t, mallet)
-        if obs.opponent_mallet is not None:
+        if obs.opponent_mallet is not None and opponent_used(s.config, self._task):
             s.planner.observe_opponent(obs.puck_stamp if math.isfinite(obs.puck_stamp) else t,
                                        obs.opponent_mallet)
         decision = s.selector.update(ModeInput(t=t, puck_valid=belief.valid, puck_stamp=belief.t,

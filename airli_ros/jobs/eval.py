@@ -11,8 +11,8 @@ lockstep in this process, as ``airli record --sim`` runs them
 (:mod:`airli_ros.jobs.replay` explains the harness). Each episode gets a fresh graph
 whose bridge starts the task with the episode's seed, so episodes are independent
 and each one is what ``airli record --sim TASK --seed N`` records. The mode selector
-gets the task hint (``-p mode_selector.task:=TASK``), as the in-process agent gets
-``set_task``. Compute per tick is the wall time the graph takes to settle after the
+and the contact planner get the task hint (``-p mode_selector.task:=TASK``, the same
+for ``contact_planner``), as the in-process agent gets ``set_task``. Compute per tick is the wall time the graph takes to settle after the
 bridge published a period's observations (every callback that period caused, ROS
 message handling included); it is charged to the referee like the in-process
 agent's step time, so the compute-time penalty means the same in both paths.
@@ -160,14 +160,15 @@ def run_graph_episodes(task: str, episodes: int, seed: int, *, progress: bool = 
     from airli_ros.core.errors import ConfigError
     from airli_ros.jobs.replay import LockstepError, LockstepExecutor, ParamOverride, compose_graph
 
-    hint = ParamOverride("mode_selector", "task", task, f"mode_selector.task:={task}")
+    hints = [ParamOverride(node, "task", task, f"{node}.task:={task}")
+             for node in ("mode_selector", "contact_planner")]
     _quiet_loggers(graph_file, profile)  # node INFO lines (mode switches, ...) would drown the bar
     results: list[EpisodeResult] = []
     traces: list[dict[str, np.ndarray]] = []
     limit = _MAX_STEPS if max_steps is None else max_steps
     for i in tqdm(range(episodes), disable=not progress, desc=f"{task} (graph)", unit="ep"):
         s = seed + i
-        composed = compose_graph(graph_file=graph_file, profile=profile, overrides=[hint],
+        composed = compose_graph(graph_file=graph_file, profile=profile, overrides=hints,
                                  clock_source=True, task=task, seed=s)
         try:
             if composed.missing:

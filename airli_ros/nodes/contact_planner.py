@@ -2,9 +2,12 @@
 
 A thin wrapper around :class:`airli_ros.core.contact.ModalContactPlanner`, built by
 :func:`airli_ros.core.agent.build_contact_planner` exactly as the in-process agent
-builds it. Inputs: ``airli_msgs/PuckState`` (our base frame), ``airli_msgs/Mode``
-and the robot's ``sensor_msgs/JointState`` (mallet position and velocity by
-forward kinematics). Output: ``airli_msgs/ContactPlan`` on ROS time (use_sim_time).
+builds it. Inputs: ``airli_msgs/PuckState`` (our base frame), ``airli_msgs/Mode``,
+the robot's ``sensor_msgs/JointState`` (mallet position and velocity by forward
+kinematics) and, where shots aim past the opponent (params/contact.yaml ``opponent``,
+not in the tasks of agent.yaml ``opponent_ignored_in``; the ``task`` parameter, read at
+start), the opponent's mallet from the mocap (``geometry_msgs/PoseStamped`` in the
+robot's TableHome). Output: ``airli_msgs/ContactPlan`` on ROS time (use_sim_time).
 
 Bad input never stops the node: NaN/inf, a foreign frame, stamps ahead of the clock,
 wrong joint names or stale joint states give an invalid plan (the MPC then goes
@@ -29,9 +32,16 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
-from airli_ros.core.agent import build_contact_planner, load_agent_config, make_puck_model, mallet_state
+from airli_ros.core.agent import (
+    build_contact_planner,
+    load_agent_config,
+    make_puck_model,
+    mallet_state,
+    opponent_used,
+)
 from airli_ros.core.contact import ContactPlan
 from airli_ros.core.geometry import load_robot, load_table
 from airli_ros.core.kinematics import IiwaKinematics
@@ -53,8 +63,10 @@ from airli_ros.nodes.convert import (
     ContactPlanData,
     contact_plan_to_msg,
     joint_state_from_msg,
+    pose_from_msg,
     puck_state_from_msg,
 )
+from airli_ros.nodes.mode_selector import TASKS
 
 __all__ = ["ContactPlannerNodeParams", "ContactPlannerNode", "main"]
 
@@ -64,6 +76,8 @@ class ContactPlannerNodeParams:
     """ROS-side settings of the contact planner node (params/contact_planner_node.yaml)."""
 
     rate_hz: float = param(50.0, unit="Hz", lo=1.0, hi=1000.0)
+    task: str = param("match", choices=TASKS,
+                      doc="task hint (at start): whether shots aim past the opponent's mallet")
     topics_file: str = param("topics_sim")
     robot: str = param("iiwa_1")
     joint_state_timeout_s: float = param(0.1, unit="s", lo=0.001, hi=10.0)
@@ -112,6 +126,7 @@ class ContactPlannerNode(Node):
         p = self.params
         self.topics = topics if topics is not None else load_topics(p.topics_file, p.robot)
         table = load_table()
+        self._table = table
         robot = load_robot()
         cfg = load_agent_config()
         self.kin = IiwaKinematics(robot)
@@ -132,10 +147,19 @@ class ContactPlannerNode(Node):
         self.create_subscription(PuckState, self.topics.puck_state, self._on_puck, QOS_STATE)
         self.create_subscription(ModeMsg, self.topics.mode, self._on_mode, QOS_STATE)
         self.create_subscription(JointState, self.topics.joint_states, self._on_joints, QOS_SENSOR_SUB)
+        tracker = self.planner.opponent
+        self.uses_opponent = (tracker is not None and tracker.params.enabled
+                              and opponent_used(cfg, p.task))
+        if self.uses_opponent:
+            self._diag.increment("opponent_samples", 0)
+            self.create_subscription(PoseStamped, self.topics.opponent_mallet_pose,
+                                     self._on_opponent, QOS_SENSOR_SUB)
         self._timer = self.create_timer(1.0 / p.rate_hz, self._on_tick)
+        aim = (f"; shots aim past the opponent ({self.topics.opponent_mallet_pose})"
+               if self.uses_opponent else "")
         self.get_logger().info(
             f"contact planner up: {self.topics.puck_state} + {self.topics.mode} -> "
-            f"{self.topics.contact_plan} at {p.rate_hz:g} Hz")
+            f"{self.topics.contact_plan} at {p.rate_hz:g} Hz (task {p.task}{aim})")
 
     @property
     def diagnostics(self) -> Diagnostics:
@@ -187,6 +211,24 @@ class ContactPlannerNode(Node):
             self._joints = (d.t, d.q.copy(), d.dq.copy())
         except Exception as exc:  # noqa: BLE001
             self._internal("joint_state", exc)
+
+    def _on_opponent(self, msg: PoseStamped) -> None:
+        try:
+            d = pose_from_msg(msg)
+            if not np.all(np.isfinite(d.pos)) or not np.isfinite(d.t):
+                self._bad("opponent_nan", "opponent mallet pose not finite")
+                return
+            if d.frame_id not in ("", self.topics.table_frame):
+                self._bad("opponent_frame", f"frame_id {d.frame_id!r}, expected "
+                                            f"{self.topics.table_frame!r}")
+                return
+            if d.t > now_s(self) + self.params.max_future_s:
+                self._bad("opponent_future", f"stamp {d.t:.3f} s ahead of the clock")
+                return
+            self._diag.increment("opponent_samples")
+            self.planner.observe_opponent(d.t, self._table.table_to_base(d.pos[:2]))
+        except Exception as exc:  # noqa: BLE001
+            self._internal("opponent", exc)
 
     # -------------------------------------------------------------------- tick
     def _on_tick(self) -> None:
