@@ -651,10 +651,13 @@ def test_a_future_cut_short_by_ctrl_c_is_not_reported() -> None:
         sys.unraisablehook = previous
 
 
-def test_console_entry_point_stops_cleanly_on_ctrl_c() -> None:
+@pytest.mark.parametrize("clock_mode", ["lockstep", "realtime"])
+def test_console_entry_point_stops_cleanly_on_ctrl_c(clock_mode: str) -> None:
+    """In realtime mode the 1 kHz timer is nearly always running when the signal comes:
+    the spin stops after that callback, so nothing publishes into a shut-down context."""
     env = dict(os.environ, ROS_DOMAIN_ID=str((int(os.environ.get("ROS_DOMAIN_ID", "0")) + 50) % 200))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_bridge.bridge_node", "--clock-mode", "lockstep", "--task", "hit",
+        [sys.executable, "-m", "sim_bridge.bridge_node", "--clock-mode", clock_mode, "--task", "hit",
          "--ros-args", "-p", "log_period_s:=1.0"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -667,10 +670,13 @@ def test_console_entry_point_stops_cleanly_on_ctrl_c() -> None:
             if "sim bridge up" in line or not line:
                 break
         assert any("sim bridge up" in x for x in lines), "".join(lines)
+        time.sleep(1.0)  # playing
+        t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10.0) == 0
+        assert time.monotonic() - t0 < 2.0  # the spin slice is 1 s; the stop wakes it at once
         rest = proc.stdout.read()
-        assert "Traceback" not in rest
+        assert "Traceback" not in rest and "FATAL" not in rest, rest
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -20,6 +20,7 @@ import argparse
 import collections
 import dataclasses
 import math
+import signal
 import sys
 import threading
 import time
@@ -39,6 +40,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from airli_ros.core.errors import AirliError
@@ -684,10 +686,40 @@ def quiet_interrupted_futures() -> None:
     sys.unraisablehook = hook
 
 
+def _stop_on_signals(stop: Future) -> Callable[[], None]:
+    """Make SIGINT / SIGTERM complete ``stop``; return a function that restores the old handlers.
+
+    The handler runs in the main thread between two bytecodes, often inside a node's
+    callback: it only hands ``stop.set_result`` to a thread (the Future's lock is not
+    reentrant), so the callback runs to its end and the spin stops after it, before the
+    context is shut down. A second signal raises KeyboardInterrupt (a hung callback).
+    """
+    seen = [0]
+
+    def handler(signum: int, frame: object) -> None:
+        seen[0] += 1
+        if seen[0] > 1:
+            raise KeyboardInterrupt
+        threading.Thread(target=lambda: stop.done() or stop.set_result(signum),
+                         name="airli-stop", daemon=True).start()
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+    return restore
+
+
 def run_node(
     node_factory: Callable[[], Node | Sequence[Node]], args: Sequence[str] | None = None
 ) -> int:
-    """Init rclpy, build the node(s), spin them with an EventsExecutor, clean up on Ctrl-C.
+    """Init rclpy, build the node(s), spin them with an EventsExecutor, stop on Ctrl-C.
+
+    rclpy's own signal handler is off: on SIGINT / SIGTERM the spin stops after the
+    callback that is running (:func:`_stop_on_signals`), then the nodes are destroyed and
+    the context shut down, so no callback publishes into a context that is gone.
 
     Args:
         node_factory: builds the node (or several nodes, to compose them in one
@@ -700,26 +732,32 @@ def run_node(
         the configuration was rejected.
     """
     quiet_interrupted_futures()
-    rclpy.init(args=list(args) if args is not None else None)
+    stop = Future()
+    restore = _stop_on_signals(stop)
     nodes: list[Node] = []
     try:
+        rclpy.init(args=list(args) if args is not None else None,
+                   signal_handler_options=SignalHandlerOptions.NO)
         try:
             built = node_factory()
         except AirliError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+        if stop.done():  # stopped while the node was being built
+            return 0
         nodes = [built] if isinstance(built, Node) else list(built)
         executor = EventsExecutor()
         for n in nodes:
             executor.add_node(n)
-        spin_executor(executor)
+        spin_executor(executor, stop)
         return 0
-    except KeyboardInterrupt:  # Ctrl-C before the spin began (rclpy's handler chains to Python's)
+    except KeyboardInterrupt:  # a second Ctrl-C
         return 0
     finally:
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
+        restore()
 
 
 def params_with(base: T, changes: Mapping[str, Any], where: str = "command line") -> T:
