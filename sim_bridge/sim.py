@@ -4,9 +4,9 @@
 joint commands from :meth:`AirHockeySim.set_command`; ``iiwa_2`` does too when the
 task's opponent is ``"external"``, otherwise the sim drives it (``"figure8"``: the
 hit task's pattern, ``"home"``: holds the home pose, ``"baseline"``: the challenge's
-baseline agent, :mod:`sim_bridge.baseline_opponent`, from the true puck position). Every ``agent_dt`` of sim
-time the referee judges the step; its events place the puck (``restart_puck_table``)
-and send both robots home (``robots_home``).
+baseline agent, :mod:`sim_bridge.baseline_opponent`, from the true puck position).
+Every ``agent_dt`` of sim time the referee judges the step; its events place the puck
+(``restart_puck_table``) and send both robots home (``robots_home``).
 
 Time is the sim's own: ``t = steps * timestep``. The sim never reads a clock, and
 the same seed with the same commands gives bit-identical states (lockstep
