@@ -7,12 +7,13 @@ eval and play jobs' own loops, ``airli_ros.jobs.eval.run_episodes`` and
 * Tasks (hit, defend, prepare): N seeded episodes each, seeds SEED .. SEED + N - 1 (held
   out from the tuning seeds 1000-1099). Success rate (targets: hit >= 0.90, defend >= 0.95,
   prepare >= 0.90); penalty points per episode, an episode being one 500-step penalty
-  chunk (target <= 0.5); episodes with an EE-position / joint-position violation (target 0).
+  chunk (target <= 0.5); episodes with an EE-position / joint-position violation (target 0)
+  and, reported beside them, with a wrist/elbow-height / joint-velocity violation.
 * Matches against the built-in opponent, the challenge's baseline agent
   (``sim_bridge/baseline_opponent.py``), M matches of T sim minutes, seeds
   SEED .. SEED + M - 1: won / drawn / lost (target: won >= 90 %, the issue's 9 of 10),
   goals for / against, our penalty points per 500-step chunk (target <= 0.5), steps with an
-  EE-position / joint-position violation (target 0).
+  EE-position / joint-position violation (target 0; wrist/elbow and joint velocity reported).
 * Self-play (airli against airli), K matches from SEED: violation steps of either robot
   (target 0).
 
@@ -55,7 +56,8 @@ NO_TRACE = 10**9             # [steps] play_match's trace period: keep only the 
 SUCCESS_MIN = {"hit": 0.90, "defend": 0.95, "prepare": 0.90}  # [-] success rate per task
 PENALTY_PER_CHUNK_MAX = 0.5  # [points] mean per 500-step penalty chunk
 WIN_FRACTION_MIN = 0.9       # [-] matches won against the baseline (9 of 10)
-KINDS = ("ee_position", "joint_position")  # violations whose target is 0
+KINDS = ("ee_position", "joint_position")  # violations whose target is 0 (the issue's)
+OTHER_KINDS = ("wrist_elbow", "joint_velocity")  # also limits, shown beside them
 DEFAULTS = {"episodes": 100, "matches": 10, "minutes": 3.0, "self_play": 1}
 QUICK = {"episodes": 3, "matches": 1, "minutes": 0.3, "self_play": 1}
 
@@ -207,6 +209,9 @@ def rows(figs: dict[str, Any]) -> list[Row]:
                 pen <= PENALTY_PER_CHUNK_MAX),
             Row(f"{task}: episodes with EE / joint-pos violations", _pair(vio), "0 / 0",
                 not any(vio)),
+            Row(f"{task}: episodes with wrist-elbow / joint-vel violations",
+                _pair([f.get(f"episodes_violating_{k}", 0) for k in OTHER_KINDS]), "(report)",
+                None),
         ]
     m = figs.get("baseline", {})
     if m.get("matches", 0):
@@ -221,6 +226,9 @@ def rows(figs: dict[str, Any]) -> list[Row]:
                 f"{pen:.3f} (compute {m['penalty_compute_time_per_chunk']:.3f})", pen_target,
                 pen <= PENALTY_PER_CHUNK_MAX),
             Row("vs baseline: EE / joint-pos violation steps", _pair(vio), "0 / 0", not any(vio)),
+            Row("vs baseline: wrist-elbow / joint-vel violation steps",
+                _pair([m["violations"]["iiwa_1"].get(k, 0) for k in OTHER_KINDS]), "(report)",
+                None),
         ]
     s = figs.get("self_play", {})
     if s.get("matches", 0):
