@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 
 from airli_ros.core.geometry import load_robot
 from airli_ros.core.topics import load_topics
-from airli_ros.nodes.common import QOS_STATE, BackgroundSpinner, now_s
+from airli_ros.nodes.common import QOS_STATE, BackgroundSpinner, now_s, to_stamp
 from airli_ros.nodes.contact_planner import ContactPlannerNode, load_contact_node_params
 from airli_ros.nodes.convert import PoseData, PuckStateData, pose_to_msg, puck_state_to_msg
 
@@ -154,3 +154,22 @@ def test_the_hit_task_ignores_the_opponent() -> None:
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+def test_a_joint_state_stamped_far_ahead_is_not_used(graph) -> None:
+    node, drv, got = graph
+    _drive(node, drv, got, pos=(0.95, 0.0), vel=(0.0, 0.0), mode=Mode.HOME, seconds=0.1)
+    pub = drv.__dict__["_pubs"]["js"]
+    before = node.diagnostics.count("bad_messages/joint_state_future")
+    js = JointState()
+    js.header.stamp = to_stamp(now_s(drv) + 1000.0)
+    js.name = list(TOPICS.joint_names)
+    js.position = [float(v) for v in ROBOT.q_home]
+    js.velocity = [0.0] * 7
+    pub.publish(js)
+    deadline = time.monotonic() + 2.0
+    while node.diagnostics.count("bad_messages/joint_state_future") == before:
+        assert time.monotonic() < deadline, "the far-future joint state was not rejected"
+        time.sleep(0.01)
+    # the stored joint state is still a real one (not 1000 s ahead)
+    assert node._joints is None or node._joints[0] < now_s(drv) + 1.0

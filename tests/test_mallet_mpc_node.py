@@ -81,7 +81,7 @@ class Phase:
     name: str
     duration_s: float
     plan: str  # "valid" | "home" | "defend" | "none"
-    joint_state: str = "ok"  # "ok" | "silent" | "nan" | "names"
+    joint_state: str = "ok"  # "ok" | "silent" | "nan" | "names" | "future_once"
     contact_in_s: float = 0.6  # [s] contact time of the valid plan after the run's start
 
 
@@ -93,7 +93,8 @@ PHASES = (
     Phase("stale joint states", 0.2, "valid", "silent"),
     Phase("NaN joint states", 0.1, "valid", "nan"),
     Phase("wrong joint names", 0.1, "valid", "names"),
-    Phase("valid plan again", 0.3, "valid", contact_in_s=3.8),
+    Phase("one joint state far ahead", 0.2, "valid", "future_once"),
+    Phase("valid plan again", 0.3, "valid", contact_in_s=4.0),
 )
 
 
@@ -159,6 +160,8 @@ def run() -> Iterator[Run]:
     last_js_t = math.nan
 
     def publish_js(t: float, kind: str) -> None:
+        if kind == "future":  # a stamp 1000 s ahead, the state itself fine
+            t += 1000.0
         names = topics.joint_names
         q = Q_HELD.copy()
         if kind == "nan":
@@ -196,12 +199,15 @@ def run() -> Iterator[Run]:
                 phase_start[ph.name] = (ns + STEP_NS) / 1e9
                 if ph.joint_state == "silent":
                     last_js_t = last_ok
-                for _ in range(round(ph.duration_s * 1e9 / STEP_NS)):
+                for k in range(round(ph.duration_s * 1e9 / STEP_NS)):
                     ns += STEP_NS
                     t = ns / 1e9
-                    if ph.joint_state != "silent":
-                        publish_js(t, ph.joint_state)
-                        if ph.joint_state == "ok":
+                    kind = ph.joint_state
+                    if kind == "future_once":
+                        kind = "future" if k == 0 else "ok"
+                    if kind != "silent":
+                        publish_js(t, kind)
+                        if kind == "ok":
                             last_ok = t
                     publish_plan(t, ph.plan, T0_NS / 1e9 + ph.contact_in_s)
                     with lock:
@@ -326,6 +332,14 @@ def test_bad_joint_states_brake_at_the_next_tick(run: Run, phase: str, reason: s
     assert refs and all(m.brake for _, m in refs), [m.brake for _, m in refs]
     assert run.counters[f"bad_messages/{reason}"] == round(0.1 * 1e9 / STEP_NS)
     assert all(math.isfinite(v) for _, m in refs for v in (m.x, m.y, m.vx, m.vy))
+
+
+def test_a_joint_state_stamped_far_ahead_is_dropped_and_planning_goes_on(run: Run) -> None:
+    refs = _in_phase(run, "one joint state far ahead")
+    # the first tick may still brake (the wrong names of the phase before); then it plans
+    assert refs and not any(m.brake for _, m in refs[1:]), [m.brake for _, m in refs]
+    assert run.counters["bad_messages/joint_state/future"] == 1
+    assert run.counters.get("bad_messages/joint_state/out_of_order", 0) == 0
 
 
 def test_planning_resumes_and_counts_are_published(run: Run) -> None:

@@ -208,6 +208,9 @@ class ContactPlannerNode(Node):
             if not (np.all(np.isfinite(d.q)) and np.all(np.isfinite(d.dq))):
                 self._bad("joint_state_nan", "joint state not finite")
                 return
+            if d.t > now_s(self) + self.params.max_future_s:  # would never go stale
+                self._bad("joint_state_future", f"stamp {d.t:.3f} s ahead of the clock")
+                return
             self._joints = (d.t, d.q.copy(), d.dq.copy())
         except Exception as exc:  # noqa: BLE001
             self._internal("joint_state", exc)

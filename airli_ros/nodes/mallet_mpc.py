@@ -100,8 +100,8 @@ __all__ = [
     "main",
 ]
 
-BAD_INPUT_REASONS = ("joint_state/names", "joint_state/nan", "joint_state/out_of_order",
-                     "plan/nan", "plan/frame", "plan/future", "plan/out_of_order")
+BAD_INPUT_REASONS = ("joint_state/names", "joint_state/nan", "joint_state/future",
+                     "joint_state/out_of_order", "plan/nan", "plan/frame", "plan/future", "plan/out_of_order")
 """Reasons a message is rejected (diagnostics ``bad_messages/<reason>``)."""
 
 BRAKE_REASONS = ("no_joint_state", "stale_joint_state", "future_joint_state", "bad_joint_state")
@@ -302,6 +302,13 @@ class MalletMpcNode(Node):
                 and math.isfinite(data.t)):
             self._bad_input("joint_state/nan", f"q {data.q}, dq {data.dq}")
             self._js, self._js_bad = None, "bad_joint_state"
+            return
+        t_now = now_s(self)
+        if t_now > 0.0 and data.t - t_now > self.params.joint_state_max_future_s:
+            # kept out of the ordering check: one far-future stamp must not hold back every
+            # real state after it; the last good one goes stale (brake) if no more come
+            self._bad_input("joint_state/future",
+                            f"stamp {data.t:.4f} s is {data.t - t_now:.3f} s ahead of the clock")
             return
         if data.t < self._js_last_t:
             self._bad_input("joint_state/out_of_order",
