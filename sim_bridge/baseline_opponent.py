@@ -151,8 +151,7 @@ class BaselineOpponent:
         self.cfg, self.kin, self.table, self.dt = c, kinematics, table, dt
         self._allowed = TACTICS[1:] if only is None else (only,)
         robot = kinematics.robot
-        self._ik = MalletIk(kinematics, c.position_gain, c.posture_gain, c.height_gain,
-                            c.joint_margin, c.joint_speed_fraction)
+        self._ik = MalletIk.of(kinematics, c)
         self._x_lim = (robot.ee_x_min_base + c.ee_x_margin, table.base_offset_x - table.mallet_radius)
         self._y_max = robot.ee_y_abs_max_base - c.ee_y_margin
         self._y_hit = table.width / 2 - table.puck_radius - 2 * table.mallet_radius

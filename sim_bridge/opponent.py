@@ -88,6 +88,13 @@ class MalletIk:
         self._q_lim = robot.q_max * (robot.limit_fraction - joint_margin)
         self._dq_lim = robot.dq_max * joint_speed_fraction
 
+    @classmethod
+    def of(cls, kinematics: IiwaKinematics, config: object) -> MalletIk:
+        """The IK with the gains of an opponent's ``config`` (fields named as the arguments)."""
+        c = config
+        return cls(kinematics, c.position_gain, c.posture_gain, c.height_gain,  # type: ignore[attr-defined]
+                   c.joint_margin, c.joint_speed_fraction)  # type: ignore[attr-defined]
+
     def step(self, q_cmd: np.ndarray, p: np.ndarray, v: np.ndarray,
              dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(q, dq) one tick ``dt`` after ``q_cmd``, toward mallet point ``p`` moving at ``v``."""
@@ -134,8 +141,7 @@ class GoalieOpponent:
         self._contact = r
         self._x_min = self.robot.ee_x_min_base + config.ee_x_margin
         self._y_max = self.robot.ee_y_abs_max_base - config.ee_y_margin
-        self._ik = MalletIk(kinematics, config.position_gain, config.posture_gain,
-                            config.height_gain, config.joint_margin, config.joint_speed_fraction)
+        self._ik = MalletIk.of(kinematics, config)
         self.reset(self.robot.q_home_array, 0.0)
 
     def reset(self, q: np.ndarray, t: float) -> None:

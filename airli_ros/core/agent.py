@@ -24,9 +24,13 @@ from airli_ros.core.puck_dynamics import MalletState, PuckModel
 from airli_ros.core.puck_ekf import Belief, PuckEKF, load_estimator_config
 from airli_ros.core.vpsto import ContactTarget, MalletMPC, MpcConfig, MpcResult
 
-__all__ = ["AgentConfig", "shoot_allowed", "opponent_used", "task_mode", "strikes", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
+__all__ = ["TASKS", "AgentConfig", "shoot_allowed", "opponent_used", "task_mode", "strikes", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
            "AgentObs", "AgentStep", "Agent", "AgentPlayer", "load_agent_config", "make_puck_model",
            "mallet_state"]
+
+
+TASKS = ("hit", "defend", "prepare", "match")
+"""Values of a task hint (:meth:`Agent.set_task`, the nodes' ``task`` parameter): the referee's tasks."""
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,9 @@ lockstep in this process, as ``airli record --sim`` runs them
 whose bridge starts the task with the episode's seed, so episodes are independent
 and each one is what ``airli record --sim TASK --seed N`` records. The mode selector
 and the contact planner get the task hint (``-p mode_selector.task:=TASK``, the same
-for ``contact_planner``), as the in-process agent gets ``set_task``. Compute per tick is the wall time the graph takes to settle after the
-bridge published a period's observations (every callback that period caused, ROS
+for ``contact_planner``), as the in-process agent gets ``set_task``. Compute per tick
+is the wall time the graph takes to settle after the bridge published a period's
+observations (every callback that period caused, ROS
 message handling included); it is charged to the referee like the in-process
 agent's step time, so the compute-time penalty means the same in both paths.
 """

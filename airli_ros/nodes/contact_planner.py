@@ -29,13 +29,14 @@ from airli_msgs.msg import ContactPlan as ContactPlanMsg
 from airli_msgs.msg import Mode as ModeMsg
 from airli_msgs.msg import PuckState
 from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
 from airli_ros.core.agent import (
+    TASKS,
     build_contact_planner,
     load_agent_config,
     make_puck_model,
@@ -66,7 +67,6 @@ from airli_ros.nodes.convert import (
     pose_from_msg,
     puck_state_from_msg,
 )
-from airli_ros.nodes.mode_selector import TASKS
 
 __all__ = ["ContactPlannerNodeParams", "ContactPlannerNode", "main"]
 

@@ -49,7 +49,7 @@ from rclpy.node import Node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 
-from airli_ros.core.agent import load_agent_config, shoot_allowed, task_mode
+from airli_ros.core.agent import TASKS, load_agent_config, shoot_allowed, task_mode
 from airli_ros.core.geometry import TableGeometry, load_table
 from airli_ros.core.modes import Mode as Behaviour
 from airli_ros.core.modes import ModeConfig, ModeInput, ModeSelector, load_mode_config
@@ -80,8 +80,6 @@ __all__ = [
 BAD_INPUT_REASONS = ("nan", "frame", "future", "out_of_order")
 """Reasons a PuckState message is rejected (diagnostics ``bad_messages/<reason>``)."""
 
-TASKS = ("hit", "defend", "prepare", "match")
-"""Values of the ``task`` parameter (the referee's tasks)."""
 
 
 @dataclass(frozen=True)
