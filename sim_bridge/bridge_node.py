@@ -99,6 +99,7 @@ from airli_ros.nodes.common import (
     Diagnostics,
     RateLimitedLog,
     declare_params,
+    report_internal_error,
     run_node,
     steady_clock,
     to_stamp,
@@ -573,8 +574,7 @@ class BridgeNode(Node):
 
     def _internal_error(self, where: str, exc: BaseException) -> None:
         """Count and log (rate-limited) an unexpected exception; the node carries on."""
-        self._diag.increment(f"internal_errors/{where}")
-        self._log.warn(f"internal/{where}", f"{where}: unexpected {exc!r}; carrying on")
+        report_internal_error(self._diag, self._log, where, exc)
 
     # ---------------------------------------------------------------- commands
     def _reject(self, robot: str, reason: str, detail: str = "") -> None:

@@ -540,8 +540,10 @@ class AirHockeySim:
             d = self.data
             n_rob = len(self.ROBOTS)
             # EE, wrist, elbow of both robots in one go
-            np.take(self._site_xpos_flat, self._ee_flat, out=self._pts_ee)
-            np.take(self._xpos_flat, self._link_flat, out=self._pts_link)
+            # mode="clip" writes straight into the views (indices are valid by
+            # construction); the default mode buffers ``out`` through a copy
+            np.take(self._site_xpos_flat, self._ee_flat, out=self._pts_ee, mode="clip")
+            np.take(self._xpos_flat, self._link_flat, out=self._pts_link, mode="clip")
             # fresh arrays each time (the referee and observe read views of them)
             pts = np.matmul(self._pts.reshape(-1, 1, 3), self._pts_rot).reshape(-1, 3)
             pts -= self._pts_off

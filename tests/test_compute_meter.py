@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -15,7 +16,10 @@ from airli_ros.nodes.common import (
     QOS_STATE,
     CallbackMeter,
     Diagnostics,
+    RateLimitedLog,
     parse_meter_bins,
+    raised_at,
+    report_internal_error,
 )
 from airli_ros.jobs.replay import LockstepExecutor
 
@@ -86,3 +90,29 @@ def test_meter_is_off_unless_asked() -> None:
     finally:
         n.destroy_node()
         ctx.try_shutdown()
+
+
+def _fail_deep(depth: int) -> None:
+    if depth == 0:
+        raise ValueError("deep")
+    _fail_deep(depth - 1)
+
+
+def test_internal_errors_are_counted_and_logged_with_where_they_were_raised(
+        node) -> None:  # type: ignore[no-untyped-def]
+    diag = Diagnostics(node, "meter_test: x", period_s=0.0)
+    log = RateLimitedLog(node, period_s=10.0)
+    lines: list[str] = []
+    log._logger = type("L", (), {"warning": staticmethod(lines.append)})()
+    for _ in range(3):
+        try:
+            _fail_deep(4)
+        except ValueError as exc:
+            report_internal_error(diag, log, "tick", exc)
+            where = raised_at(exc)
+    values = {kv.key: kv.value for kv in diag.build().status[0].values}
+    assert values["internal_errors/tick"] == "3"
+    assert len(lines) == 1  # rate-limited per key
+    line = r"test_compute_meter.py:\d+ in _fail_deep"
+    assert re.fullmatch(" <- ".join([line] * 3), where)
+    assert lines[0].startswith("tick: unexpected ValueError('deep') at test_compute_meter.py:")

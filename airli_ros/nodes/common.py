@@ -24,8 +24,10 @@ import signal
 import sys
 import threading
 import time
+import traceback
 import typing
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
@@ -497,6 +499,22 @@ class RateLimitedLog:
         return True
 
 
+def raised_at(exc: BaseException, frames: int = 3) -> str:
+    """Where ``exc`` was raised: its innermost ``frames`` frames, "file:line in function",
+    innermost last (a log line's worth of traceback)."""
+    tb = traceback.extract_tb(exc.__traceback__)[-frames:]
+    return " <- ".join(f"{Path(f.filename).name}:{f.lineno} in {f.name}" for f in reversed(tb))
+
+
+def report_internal_error(diag: Diagnostics, log: RateLimitedLog, where: str,
+                          exc: BaseException) -> None:
+    """Count (``internal_errors/<where>``) and log, rate-limited and with where it was
+    raised, an unexpected exception a node catches to carry on."""
+    diag.increment(f"internal_errors/{where}")
+    log.warn(f"internal/{where}",
+             lambda: f"{where}: unexpected {exc!r} at {raised_at(exc)}; carrying on")
+
+
 # ----------------------------------------------------------------------- parameters
 def _flatten(config: Any, prefix: str) -> Iterator[tuple[str, Any, Any, Mapping[str, Any]]]:
     hints = typing.get_type_hints(type(config))
@@ -653,6 +671,10 @@ class BackgroundSpinner:
             self._stop.set_result(True)
         if self._thread.is_alive():
             self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            # a callback still runs: its node must not be destroyed under it (and a test
+            # that reuses the node's objects would share them with that callback)
+            raise RuntimeError(f"the spin thread did not stop within {timeout_s:g} s")
         for n in list(self.executor.get_nodes()):
             self.executor.remove_node(n)
 

@@ -59,6 +59,7 @@ from airli_ros.nodes.common import (
     now_s,
     node_main,
     params_with,
+    report_internal_error,
 )
 from airli_ros.nodes.convert import (
     ContactPlanData,
@@ -279,8 +280,7 @@ class ContactPlannerNode(Node):
 
     # ------------------------------------------------------------- diagnostics
     def _internal(self, where: str, exc: BaseException) -> None:
-        self._diag.increment(f"internal_errors/{where}")
-        self._log.warn(f"internal/{where}", f"{where}: unexpected {exc!r}; carrying on")
+        report_internal_error(self._diag, self._log, where, exc)
 
     def _fill_diagnostics(self, d: Diagnostics) -> None:
         if self._times:

@@ -98,6 +98,7 @@ from airli_ros.nodes.common import (
     now_s,
     node_main,
     params_with,
+    report_internal_error,
     steady_clock,
 )
 from airli_ros.nodes.convert import (
@@ -828,8 +829,7 @@ class JointQpNode(Node):
 
     # -------------------------------------------------------------- diagnostics
     def _internal_error(self, where: str, exc: BaseException) -> None:
-        self._diag.increment(f"internal_errors/{where}")
-        self._log.warn(f"internal/{where}", f"{where}: unexpected {exc!r}; carrying on")
+        report_internal_error(self._diag, self._log, where, exc)
 
     def _fill_diagnostics(self, d: Diagnostics) -> None:
         s = self.solve_stats()

@@ -77,6 +77,7 @@ from airli_ros.nodes.common import (
     now_s,
     node_main,
     params_with,
+    report_internal_error,
 )
 from airli_ros.nodes.convert import (
     ContactPlanData,
@@ -487,8 +488,7 @@ class MalletMpcNode(Node):
 
     # -------------------------------------------------------------- diagnostics
     def _internal_error(self, where: str, exc: BaseException) -> None:
-        self._diag.increment(f"internal_errors/{where}")
-        self._log.warn(f"internal/{where}", f"{where}: unexpected {exc!r}; carrying on")
+        report_internal_error(self._diag, self._log, where, exc)
 
     def compute_stats(self) -> dict[str, float]:
         """Compute time [s] p50 / p99 / max and mean candidates over the last ``stats_window``."""

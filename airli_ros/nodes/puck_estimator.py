@@ -91,6 +91,7 @@ from airli_ros.nodes.common import (
     now_s,
     node_main,
     params_with,
+    report_internal_error,
 )
 from airli_ros.nodes.convert import (
     PuckPredictionData,
@@ -455,8 +456,7 @@ class PuckEstimatorNode(Node):
 
     # -------------------------------------------------------------------- inputs
     def _internal_error(self, where: str, exc: BaseException) -> None:
-        self._diag.increment(f"internal_errors/{where}")
-        self._log.warn(f"internal/{where}", f"{where}: unexpected {exc!r}; carrying on")
+        report_internal_error(self._diag, self._log, where, exc)
 
     def _reject(self, reason: str, detail: str) -> None:
         self._diag.increment(f"rejected/{reason}")
