@@ -7,9 +7,10 @@ This bench reproduces that in process, deterministically: the physics is stepped
 time; each tick is taken ``tick`` ms after its slot, from the joint state observed ``js`` ms
 before the tick, and its command (stamped as the joint QP node stamps it, at the tick plus
 the QP's ``lead``; the point due 20 ms after the stamp, as the bridge reads it) is handed
-to the controller ``cmd`` ms later. Delays are uniform in the ranges of each row, drawn
-from the episode's seed. With ``continuation`` the command carries the joint QP node's
-second point (``core.joint_qp.continuation``). ``--lead 0`` plans each command from the
+to the controller ``cmd`` ms later (in a last row, 5 % of the commands are held up by a
+20-60 ms stall, and those after it wait behind it). Delays are uniform in the ranges of
+each row, drawn from the episode's seed. With ``continuation`` the command carries the
+joint QP node's second point (``core.joint_qp.continuation``). ``--lead 0`` plans each command from the
 tick instead (the controller then joins a late command's path with a jump).
 
 Reported per row: episodes, task successes, referee steps (20 ms) that broke each limit, the
@@ -53,6 +54,8 @@ class Timing:
     js: tuple[float, float] = (0.0, 0.0)     # joint state this old at the tick
     cmd: tuple[float, float] = (0.0, 0.0)    # command handed over this long after its stamp
     continuation: bool = True
+    stall_p: float = 0.0                     # chance that a command is held up by a stall ...
+    stall: tuple[float, float] = (0.02, 0.06)  # ... this long (the ones after wait behind it)
 
 
 ROWS = (
@@ -61,6 +64,8 @@ ROWS = (
     Timing("commands 1-14 ms late", cmd=(0.001, 0.014)),
     Timing("ticks 0-8 ms late, joint states 0-4 ms old", tick=(0.0, 0.008), js=(0.0, 0.004)),
     Timing("all three", tick=(0.0, 0.008), js=(0.0, 0.004), cmd=(0.001, 0.014)),
+    Timing("all three, 5 % of commands stalled 20-60 ms", tick=(0.0, 0.008), js=(0.0, 0.004),
+           cmd=(0.001, 0.014), stall_p=0.05),
 )
 
 
@@ -108,10 +113,14 @@ def run_episode(sim: AirHockeySim, task: str, seed: int, timing: Timing,
                            next_q=after[0] if after else None,
                            next_dq=after[1] if after else None, next_t_target=t + lead + 2 * DT)
         delay = rng.uniform(*timing.cmd)
-        if delay <= 0.0:
+        if timing.stall_p > 0.0 and rng.uniform() < timing.stall_p:
+            delay = rng.uniform(*timing.stall)
+        # a command never overtakes the one before it (one pipeline)
+        handed = max([t + delay] + [p[0] for p in pending])
+        if handed <= t:
             sim.set_command("iiwa_1", cmd)
         else:
-            pending.append((t + delay, cmd))
+            pending.append((handed, cmd))
         k += 1
         next_tick = k * DT + rng.uniform(*timing.tick)
     st = obs.status
@@ -126,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--task", default="hit", choices=("hit", "defend", "prepare"))
     parser.add_argument("--episodes", type=int, default=5, help="episodes per row (default 5)")
     parser.add_argument("--quick", action="store_true", help="2 episodes per row")
+    parser.add_argument("--row", action="append", metavar="TEXT",
+                        help="run only the rows whose name contains TEXT (repeatable)")
     parser.add_argument("--lead", type=float, default=None,
                         help="[s] the joint QP's command lead (default: params/control.yaml)")
     args = parser.parse_args(argv)
@@ -137,8 +148,11 @@ def main(argv: list[str] | None = None) -> int:
           "referee steps (20 ms) that broke each limit")
     print(f"{'timing':44s} {'success':>7s} " + " ".join(f"{k:>14s}" for k in KINDS)
           + f" {'max |dq|/lim':>12s}")
+    rows = [r for r in ROWS if not args.row or any(w in r.name for w in args.row)]
+    if not rows:
+        parser.error(f"no row matches {args.row}; rows: {[r.name for r in ROWS]}")
     met = 0
-    for row in ROWS:
+    for row in rows:
         totals: collections.Counter = collections.Counter()
         worst = 0.0
         for e in range(n):
@@ -148,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         met += sum(int(totals[kind]) for kind in KINDS) == 0
         print(f"{row.name:44s} {int(totals['success']):>3d}/{n:<3d} "
               + " ".join(f"{int(totals[k]):14d}" for k in KINDS) + f" {worst:12.2f}", flush=True)
-    print(f"targets: {met}/{len(ROWS)} met (no limit broken in a row)")
+    print(f"targets: {met}/{len(rows)} met (no limit broken in a row)")
     return 0
 
 

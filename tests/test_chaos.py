@@ -157,6 +157,53 @@ def _tf(stamp_s: float) -> object:
     return TFMessage(transforms=[tr])
 
 
+def test_direct_injector_checks_the_arms_joint_states_not_its_own_fuzz() -> None:
+    """Fuzzing runs without the relay: the injector listens on the topic it fuzzes, and the
+    constraint check must count the arm's states only (its own bad ones are not the arm)."""
+    import rclpy
+    from rclpy.context import Context
+    from sensor_msgs.msg import JointState
+
+    from airli_ros.core.geometry import load_robot
+    from airli_ros.nodes.common import QOS_SENSOR, BackgroundSpinner, to_stamp
+    from airli_ros.nodes.fault_injector import FaultInjectorNode, MocapFaultParams, raw_topics
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx)
+    node = FaultInjectorNode(TOPICS, raw_topics(TOPICS, "/chaos_direct/raw"), load_robot(),
+                             MocapFaultParams(0.5, 0.0, 0.1, 1.0, 0.05), context=ctx,
+                             relay=False)
+    probe = rclpy.create_node("chaos_direct_probe", context=ctx)
+    arm = probe.create_publisher(JointState, TOPICS.joint_states, QOS_SENSOR)
+    q_bad = [3.0] * 7  # beyond every joint's limit
+
+    def state(k: int) -> JointState:
+        msg = JointState(name=list(TOPICS.joint_names), position=q_bad, velocity=[0.0] * 7)
+        msg.header.stamp = to_stamp(5.0 + 0.01 * k)
+        return msg
+
+    try:
+        with BackgroundSpinner([node, probe], context=ctx):
+            time.sleep(1.0)  # discovery
+            for k in range(5):
+                node.publish_on(TOPICS.joint_states, state(k), QOS_SENSOR)  # the fuzzer's
+                time.sleep(0.01)
+            time.sleep(0.3)
+            own = len(node.snapshot().violations)
+            for k in range(5, 8):
+                arm.publish(state(k))  # the same values from another publisher: the arm's
+                time.sleep(0.01)
+            time.sleep(0.3)
+            rec = node.snapshot()
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        ctx.try_shutdown()
+    assert own == 0
+    assert {round(t, 2) for t, kind in rec.violations if kind == "joint_position"} == {
+        5.05, 5.06, 5.07}
+
+
 def test_injector_relays_with_each_stream_fault(injector_pair: tuple[object, object]) -> None:
     from sensor_msgs.msg import JointState
     from tf2_msgs.msg import TFMessage

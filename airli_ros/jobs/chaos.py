@@ -254,7 +254,7 @@ class ChaosGraph:
             topics_file=prof.topics_file, robot=prof.robot, compose=False, restart=False,
             record=None, record_profiles=(), status_period_s=0.0, duration_s=None, quiet=True)
         self._devnull = open(os.devnull, "w")  # noqa: SIM115 -- closed in close()
-        self.launcher = up._Launcher(opts, up._Printer(log or self._devnull, quiet=True))
+        self.launcher = up._Launcher(opts, up._Printer(log or self._devnull, quiet=log is None))
         self.killed: set[str] = set()
         self.crashes: list[str] = []
         self._context: Any = None
@@ -718,7 +718,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trials", type=int, metavar="N", help="trials per scenario")
     p.add_argument("--seed", type=int, default=0, help="seed of the first trial (default 0)")
     p.add_argument("--list", action="store_true", help="list the scenarios and exit")
-    p.add_argument("--log", metavar="FILE", help="write the launcher's lines to FILE")
+    p.add_argument("--log", metavar="FILE",
+                   help="write the launcher's lines and every node's output to FILE")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,6 +24,7 @@ referee's 50 Hz). Callbacks never raise: a bad message is counted in
 
 from __future__ import annotations
 
+import collections
 import heapq
 import math
 import threading
@@ -75,6 +76,7 @@ __all__ = [
 MOCAP_FAULTS = ("none", "dropout", "occlusion", "noise", "outlier", "duplicate", "reorder",
                 "latency")
 JOINT_FAULTS = ("none", "stale", "half_rate")
+_OWN_JS_KEPT = 4096  # own joint states remembered (fuzzing sends 100 a second)
 
 
 @dataclass(frozen=True)
@@ -116,6 +118,13 @@ def raw_topics(topics: TopicsConfig, prefix: str) -> dict[str, str]:
     """The bridge-side names of the relayed streams: field of TopicsConfig -> private name."""
     fields = ("joint_states", "tf_topic", "puck_pose", "opponent_mallet_pose")
     return {f: f"{prefix.rstrip('/')}{getattr(topics, f)}" for f in fields}
+
+
+def _joint_state_key(msg: JointState) -> bytes:
+    """A joint state's stamp, positions and velocities as bytes (NaN compares equal)."""
+    stamp = np.array([msg.header.stamp.sec, msg.header.stamp.nanosec], dtype=np.int64)
+    return b"|".join((stamp.tobytes(), np.asarray(msg.position, dtype=float).tobytes(),
+                      np.asarray(msg.velocity, dtype=float).tobytes()))
 
 
 def _counters(status: Any) -> dict[str, int]:
@@ -179,6 +188,9 @@ class FaultInjectorNode(Node):
         self._tf_pub = self.create_publisher(TFMessage, topics.tf_topic, QOS_SENSOR)
         self._clock_pub = self.create_publisher(Clock, "/clock", QOS_CLOCK)
         self._fuzz_pubs: dict[tuple[str, type], Publisher] = {}
+        # joint states this node published itself (fuzzing, direct mode: it listens on
+        # the same topic); they are not the arm's, so the constraint check skips them
+        self._own_js: collections.deque[bytes] = collections.deque(maxlen=_OWN_JS_KEPT)
         sub = self.create_subscription
         js_in = raw["joint_states"] if relay else topics.joint_states
         sub(JointState, js_in, self._on_joint_state, QOS_SENSOR_SUB)
@@ -225,6 +237,9 @@ class FaultInjectorNode(Node):
         pub = self._fuzz_pubs.get(key)
         if pub is None:
             pub = self._fuzz_pubs[key] = self.create_publisher(type(msg), topic, qos)
+        if isinstance(msg, JointState) and not self.relay and topic == self.topics.joint_states:
+            with self._lock:
+                self._own_js.append(_joint_state_key(msg))
         pub.publish(msg)
 
     def snapshot(self) -> Recording:
@@ -265,6 +280,11 @@ class FaultInjectorNode(Node):
     def _check(self, msg: JointState) -> None:
         if tuple(msg.name) != self._names:
             return
+        if self._own_js:
+            with self._lock:
+                own = _joint_state_key(msg) in self._own_js
+            if own:
+                return
         q = np.asarray(msg.position, dtype=float)
         dq = np.asarray(msg.velocity, dtype=float)
         arm = self._kin.forward(q)
