@@ -41,7 +41,4 @@ controller:
   home_min_duration: 0.5        # [s] shortest move home
   run_out_decel: [8.0, 8.0, 10.0, 10.0, 12.0, 15.0, 15.0]  # [rad/s^2] a segment that ends with no next command
                                 #     (it came late) runs out to rest at this deceleration, then holds
-  segment_speed_fraction: 0.95  # [-] a segment whose desired joint speed would peak above this fraction of the
-                                #     limit between its ends (a late or far command squeezed into too little time)
-                                #     starts from the present desired state and takes the time the limit needs
 

@@ -751,7 +751,6 @@ class BridgeNode(Node):
         for robot in ROBOTS:
             for kind, steps in board.violations[robot].items():
                 d.set(f"{robot}/violations/{kind}", int(steps))
-            d.set(f"{robot}/stretched_segments", self.sim.stretched_segments(robot))
 
 
 # ----------------------------------------------------------------------- entry points

@@ -62,29 +62,6 @@ def _powers(s: float) -> tuple[float, float, float]:
     return s, s * s, s * s * s
 
 
-_STRETCH_FACTOR = 1.25   # a squeezed segment's duration grows by this per try
-_STRETCH_STEPS = 20      # tries (up to 87x the asked duration)
-
-
-def _peak_speed_ratio(states: np.ndarray, T: float, s_from: float, cap: np.ndarray) -> float:
-    """Largest |velocity| / cap over s in [``s_from``, T] of the cubic from (q0, v0) to
-    (q1, v1) on [0, T] (``states`` rows q0, v0, q1, v1; per joint, then the max). A joint's
-    cap is ``cap`` or its larger end speed: only a peak between the ends counts."""
-    q0, v0, q1, v1 = states
-    cap = np.maximum(cap, np.maximum(np.abs(v0), np.abs(v1)))
-    # v(s) = v0 + 2 a2 s + 3 a3 s^2 with the Hermite a2, a3
-    d = q1 - q0
-    a2 = (3.0 * d / T - 2.0 * v0 - v1) / T
-    a3 = (-2.0 * d / T + v0 + v1) / (T * T)
-    lo = min(max(s_from, 0.0), T)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_star = np.where(a3 != 0.0, -a2 / (3.0 * a3), lo)
-    s_star = np.clip(s_star, lo, T)
-    peak = np.maximum.reduce([np.abs(v0 + 2.0 * a2 * s + 3.0 * a3 * s * s)
-                              for s in (lo, T, s_star)])
-    return float(np.max(peak / cap))
-
-
 def _hermite_to_cubic(T: float) -> np.ndarray:
     """(4, 4) map from (q0, v0, q1, v1) to the cubic's a0..a3 on [0, T] [s]."""
     T2 = T * T
@@ -115,11 +92,6 @@ class ControllerConfig:
     run_out_decel: tuple[float, ...] = param(
         (8.0, 8.0, 10.0, 10.0, 12.0, 15.0, 15.0), unit="rad/s^2", length=7, lo=0.1, hi=1e3,
         doc="a segment that ends with no next command runs out to rest at this deceleration")
-    segment_speed_fraction: float = param(
-        0.95, lo=0.1, hi=1.0,
-        doc="a segment whose desired joint speed would exceed this fraction of the limit "
-            "(a late or far command squeezed into too little time) starts from the present "
-            "desired state and takes the time the limit needs")
 
     def actuation(self, tau_max: np.ndarray) -> ArmActuation:
         """The scene's arm actuators for these gains and the torque limits (7,) [N m]."""
@@ -170,9 +142,6 @@ class JointTrackingController:
         self._inv_kp = np.divide(1.0, kp, out=np.zeros(nv), where=kp > 0)
         self._rho = kd * self._inv_kp            # kd / kp
         self._dq_max = np.asarray(dq_max, dtype=float).copy()
-        self._speed_cap = config.segment_speed_fraction * self._dq_max
-        # per robot: segments given more time to stay within the speed cap
-        self.stretched = [0] * len(index.robots)
         # views into data, bound once (attribute access builds a new array each time)
         self._qvel = data.qvel
         self._bias = data.qfrc_bias
@@ -311,8 +280,6 @@ class JointTrackingController:
         self._desired_into(robot, t0, states[:2])
         states[2] = q
         states[3] = dq
-        if _peak_speed_ratio(states, T, t_now - t0, self._speed_cap) > 1.0:
-            t0, T = self._stretch(robot, states, t_target, t_now)
         if T != self._hermite_T:  # commands nearly always span the same 20 ms
             self._hermite = _DERIVATIVES @ _hermite_to_cubic(T)
             self._hermite_T = T
@@ -320,28 +287,6 @@ class JointTrackingController:
         self._t_end[robot] = t0 + T
         self._load_rows(robot, np.dot(self._hermite, states, out=self._segment))
         self._update_next_switch()
-
-    def _stretch(self, robot: int, states: np.ndarray, t_target: float,
-                 t_now: float) -> tuple[float, float]:
-        """(start, duration) of a segment to ``states[2:]`` that keeps the desired joint
-        speeds within ``segment_speed_fraction`` of the limits: from the desired state
-        now (``states[:2]`` is rewritten), as long as that needs (the point is reached
-        late; the command's continuation moves by as much).
-
-        A robot's controller given a point it cannot reach in time within its limits
-        reaches it late instead of breaking them (the next command corrects the path).
-        """
-        self._desired_into(robot, t_now, states[:2])
-        T0 = max(float(t_target) - t_now, self.config.min_horizon)
-        T = T0
-        for _ in range(_STRETCH_STEPS):
-            if _peak_speed_ratio(states, T, 0.0, self._speed_cap) <= 1.0:
-                break
-            T *= _STRETCH_FACTOR
-        self.stretched[robot] += 1
-        delay = t_now + T - float(t_target)
-        self._then[robot] = [(qk, vk, tk + delay) for qk, vk, tk in self._then[robot]]
-        return t_now, T
 
     def _queue_at(self, robot: int, t_start: float, t_now: float) -> tuple[int, np.ndarray] | None:
         """Where a command meant to start at ``t_start`` (ahead of ``t_now``) joins the

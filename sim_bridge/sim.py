@@ -632,11 +632,6 @@ class AirHockeySim:
                                wrist_pos_base=c.wrist_pos_base.copy(),
                                elbow_pos_base=c.elbow_pos_base.copy())
 
-    def stretched_segments(self, robot: str) -> int:
-        """How many of ``robot``'s segments the controller gave more time than asked (a
-        late or far command it could not follow within the speed cap), since start."""
-        return self._ctl.stretched[self._robot_no[robot]]
-
     def desired(self, robot: str) -> tuple[np.ndarray, np.ndarray]:
         """The low-level controller's desired (q, dq) of ``robot`` now (copies)."""
         return self._ctl.desired(self._robot_no[robot], self.t)

@@ -92,7 +92,6 @@ def test_cubic_reaches_the_command_then_runs_out_to_rest_and_holds(sim: AirHocke
     q1 = sim.robot.q_home_array + np.array([0.005, -0.0025, 0.0075, 0.0025, -0.005, 0.0025, 0.0125])
     dq1 = np.array([0.3, -0.2, 0.1, 0.0, 0.2, -0.1, 0.4])
     assert sim.set_command("iiwa_1", JointCommand(q1, dq1, t0 + 0.02)).accepted
-    assert sim.stretched_segments("iiwa_1") == 0  # within the speed cap: on time
     qs, vs = sim.desired("iiwa_1")
     np.testing.assert_allclose(qs, q0, atol=1e-12)      # continuous in position ...
     np.testing.assert_allclose(vs, v0, atol=1e-12)      # ... and velocity
@@ -268,30 +267,3 @@ def test_advance_in_pieces_equals_one_run(n: int) -> None:
     np.testing.assert_array_equal(one.data.qpos, pieces.data.qpos)
     np.testing.assert_array_equal(one._ctl.dq_filtered(), pieces._ctl.dq_filtered())
 
-
-def test_point_beyond_the_speed_cap_in_time_is_reached_late_within_it(sim: AirHockeySim) -> None:
-    """A point 20 ms ahead that needs 1.4x the speed limit on average: the controller
-    takes the time the cap needs (never a desired speed above it) and gets there."""
-    sim.reset(TASK, 0)
-    sim.step_physics(20)
-    t0 = sim.t
-    dq_max = sim.robot.dq_max
-    cap = load_sim_config().controller.segment_speed_fraction * dq_max
-    q0, _ = sim.desired("iiwa_1")
-    step = np.zeros(7)
-    step[[1, 3]] = 1.4 * 0.02 * dq_max[[1, 3]]  # mean speed 1.4x the limit over 20 ms
-    q1 = q0 + step
-    before = sim.stretched_segments("iiwa_1")
-    assert sim.set_command("iiwa_1", JointCommand(q1, np.zeros(7), t0 + 0.02)).accepted
-    assert sim.stretched_segments("iiwa_1") == before + 1
-    peak, peak_true = np.zeros(7), np.zeros(7)
-    for _ in range(200):
-        sim.step_physics(1)
-        q, v = sim.desired("iiwa_1")
-        peak = np.maximum(peak, np.abs(v))
-        peak_true = np.maximum(peak_true, np.abs(sim.observe().robots["iiwa_1"].dq_true))
-    assert np.all(peak <= cap * (1 + 1e-9))
-    assert peak[1] > 0.9 * cap[1]  # it uses the speed it has, no more time than that needs
-    np.testing.assert_allclose(q, q1, atol=1e-9)
-    # the arm itself stays within the referee's limit (0.95 of the joint's)
-    assert np.all(peak_true <= sim.robot.limit_fraction * dq_max)
