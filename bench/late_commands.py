@@ -10,13 +10,15 @@ the QP's ``lead``; the point due 20 ms after the stamp, as the bridge reads it) 
 to the controller ``cmd`` ms later (in a last row, 5 % of the commands are held up by a
 20-60 ms stall, and those after it wait behind it). Delays are uniform in the ranges of
 each row, drawn from the episode's seed. With ``continuation`` the command carries the
-joint QP node's second point (``core.joint_qp.continuation``). ``--lead 0`` plans each command from the
-tick instead (the controller then joins a late command's path with a jump).
+joint QP node's second point (``core.joint_qp.continuation``). ``--lead 0`` plans each
+command from the tick instead (the controller then joins a late command's path with a
+jump). ``--row TEXT`` runs only the rows whose name contains TEXT.
 
 Reported per row: episodes, task successes, referee steps (20 ms) that broke each limit, the
 largest observed joint speed over its limit. Target (issue 8): no limit broken in any row.
 
 Usage: .venv/bin/python bench/late_commands.py [--task hit] [--episodes 5] [--quick]
+       [--row TEXT]
 """
 
 from __future__ import annotations
