@@ -24,7 +24,6 @@ referee's 50 Hz). Callbacks never raise: a bad message is counted in
 
 from __future__ import annotations
 
-import collections
 import heapq
 import math
 import threading
@@ -190,7 +189,7 @@ class FaultInjectorNode(Node):
         self._fuzz_pubs: dict[tuple[str, type], Publisher] = {}
         # joint states this node published itself (fuzzing, direct mode: it listens on
         # the same topic); they are not the arm's, so the constraint check skips them
-        self._own_js: collections.deque[bytes] = collections.deque(maxlen=_OWN_JS_KEPT)
+        self._own_js: dict[bytes, None] = {}  # insertion-ordered: the oldest goes first
         sub = self.create_subscription
         js_in = raw["joint_states"] if relay else topics.joint_states
         sub(JointState, js_in, self._on_joint_state, QOS_SENSOR_SUB)
@@ -239,7 +238,9 @@ class FaultInjectorNode(Node):
             pub = self._fuzz_pubs[key] = self.create_publisher(type(msg), topic, qos)
         if isinstance(msg, JointState) and not self.relay and topic == self.topics.joint_states:
             with self._lock:
-                self._own_js.append(_joint_state_key(msg))
+                self._own_js[_joint_state_key(msg)] = None
+                if len(self._own_js) > _OWN_JS_KEPT:
+                    del self._own_js[next(iter(self._own_js))]
         pub.publish(msg)
 
     def snapshot(self) -> Recording:
