@@ -41,6 +41,11 @@ contact time.
   |y| <= y_abs_max; base x = table x + 1.51). Also shown: in the region and no faster
   than ``shoot.speed_max`` (shootable). The episode is stopped once that is judged.
 
+The far robot in the hit episodes is the task's own (the figure eight of
+params/referee.yaml) unless ``--opponent`` names another: ``parked`` holds it beside
+its goal, off the shot lines, so the goal is empty as the shot model's P(goal)
+assumes (the figure eight blocks shots the model knows nothing of).
+
 Targets: calibration within 0.1 per decile and overall (the issue), defend >= 90 % and
 prepare >= 80 % of contacts (the puck-model targets of bench/contact.py, now in the
 sim). Seeds 5000+ are held out from anything the planners were tuned on. ``--workers K``
@@ -48,7 +53,7 @@ runs K processes (each its own sim and agent; seed i goes to worker i mod K, so 
 is reproducible for a given K). Timing is wall time on a shared machine.
 
     .venv/bin/python bench/contact_sim.py [--quick] [--shots 500] [--defend 500]
-        [--prepare 500] [--seed 5000] [--workers 1]
+        [--prepare 500] [--seed 5000] [--workers 1] [--opponent task|parked|home|figure8]
 """
 
 from __future__ import annotations
@@ -435,7 +440,7 @@ class PrepareRecorder(_FirstContactRecorder):
 
 
 def run_episode(sim: Any, player: Any, task: str, seed: int, table: TableGeometry,
-                region: HitRegion | None = None) -> EpisodeRecord:
+                region: HitRegion | None = None, opponent: str | None = None) -> EpisodeRecord:
     """Play one seeded episode as ``airli eval`` does, sampling every ``SAMPLE_STEPS`` ms.
 
     Args:
@@ -445,6 +450,7 @@ def run_episode(sim: Any, player: Any, task: str, seed: int, table: TableGeometr
         seed: the episode's seed.
         table: table facts.
         region: the hit region (prepare; default from params).
+        opponent: who plays the far robot (``sim_bridge.tasks.OPPONENTS``); None: the task's own.
     """
     from airli_ros.jobs.players import player_obs, sim_command
 
@@ -455,7 +461,7 @@ def run_episode(sim: Any, player: Any, task: str, seed: int, table: TableGeometr
     else:
         rec = PrepareRecorder(table, seed, region if region is not None else HitRegion.from_params(table))
     t0 = time.perf_counter()
-    obs = sim.reset(task, seed)
+    obs = sim.reset(task, seed, opponent=opponent)
     player.reset(player_obs(obs, ROBOT, table))
     rec.on_sample(Sample.from_obs(obs), None)
     n_phys = max(1, round(sim.agent_dt / float(sim.model.opt.timestep)))
@@ -488,14 +494,16 @@ def run_episode(sim: Any, player: Any, task: str, seed: int, table: TableGeometr
     return out
 
 
-def _worker(task: str, seeds: list[int], player_seed: int, queue: Any) -> None:
+def _worker(task: str, seeds: list[int], player_seed: int, queue: Any,
+            opponent: str | None) -> None:
     """A worker process: its own sim and agent, its seeds in order, records to ``queue``."""
     os.environ["OMP_NUM_THREADS"] = "1"
-    for rec in _episodes(task, seeds, player_seed):
+    for rec in _episodes(task, seeds, player_seed, opponent):
         queue.put(rec)
 
 
-def _episodes(task: str, seeds: Iterable[int], player_seed: int) -> Iterator[EpisodeRecord]:
+def _episodes(task: str, seeds: Iterable[int], player_seed: int,
+              opponent: str | None = None) -> Iterator[EpisodeRecord]:
     import torch
 
     torch.set_num_threads(1)
@@ -507,11 +515,12 @@ def _episodes(task: str, seeds: Iterable[int], player_seed: int) -> Iterator[Epi
     player = AgentPlayer.default(seed=player_seed, task=task)
     region = HitRegion.from_params(table)
     for s in seeds:
-        yield run_episode(sim, player, task, s, table, region)
+        yield run_episode(sim, player, task, s, table, region, opponent)
 
 
 def run_task(task: str, seeds: Sequence[int], workers: int = 1, *,
-             enough: Callable[[list[EpisodeRecord]], bool] | None = None) -> Iterator[EpisodeRecord]:
+             enough: Callable[[list[EpisodeRecord]], bool] | None = None,
+             opponent: str | None = None) -> Iterator[EpisodeRecord]:
     """Episodes of ``task`` for ``seeds``, yielded in seed order.
 
     Seed ``seeds[i]`` goes to worker ``i mod workers`` (each worker runs its seeds in
@@ -523,11 +532,12 @@ def run_task(task: str, seeds: Sequence[int], workers: int = 1, *,
         seeds: episode seeds.
         workers: processes (1: in this process).
         enough: optional ``f(records) -> bool``; True stops the run (workers ended).
+        opponent: who plays the far robot; None: the task's own (params/referee.yaml).
     """
     done: list[EpisodeRecord] = []
     seeds = list(seeds)
     if workers <= 1:
-        for rec in _episodes(task, seeds, seeds[0] if seeds else 0):
+        for rec in _episodes(task, seeds, seeds[0] if seeds else 0, opponent):
             done.append(rec)
             yield rec
             if enough is not None and enough(done):
@@ -542,7 +552,8 @@ def run_task(task: str, seeds: Sequence[int], workers: int = 1, *,
     for w in range(workers):
         mine = seeds[w::workers]
         if mine:
-            p = ctx.Process(target=_worker, args=(task, mine, mine[0], queue), daemon=True)
+            p = ctx.Process(target=_worker, args=(task, mine, mine[0], queue, opponent),
+                            daemon=True)
             p.start()
             procs.append(p)
     got: dict[int, EpisodeRecord] = {}
@@ -741,21 +752,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--prepare", type=int, default=500, help="prepare episodes (default 500)")
     parser.add_argument("--seed", type=int, default=5000, help="first seed of each task (held out)")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--opponent", choices=("task", "figure8", "parked", "home"), default="task",
+                        help="far robot in the hit episodes (default task: the hit task's own "
+                             "figure eight); parked: held beside its goal, an empty goal, which "
+                             "is what P(goal) predicts; home: standing in front of its goal")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    hit_opponent = None if args.opponent == "task" else args.opponent
     if args.quick:
         args.shots, args.defend, args.prepare = 30, 30, 30
     from tqdm import tqdm
 
     rows: list[Row] = []
     print(f"contact_sim: {args.shots} shots, {args.defend} defend, {args.prepare} prepare episodes, "
-          f"seeds from {args.seed}, {args.workers} worker(s); params as on disk")
+          f"seeds from {args.seed}, {args.workers} worker(s), far robot in the hit episodes: "
+          f"{args.opponent}; params as on disk")
     if args.shots > 0:
         t0 = time.perf_counter()
         bar = tqdm(total=args.shots, desc="hit shots", unit="shot", disable=args.no_progress)
         recs: list[EpisodeRecord] = []
         seeds = range(args.seed, args.seed + MAX_HIT_EPISODES_PER_SHOT * args.shots)
-        for rec in run_task("hit", seeds, args.workers,
+        for rec in run_task("hit", seeds, args.workers, opponent=hit_opponent,
                             enough=lambda done: sum(len(r.shots) for r in done) >= args.shots):
             recs.append(rec)
             bar.update(min(len(rec.shots), max(args.shots - bar.n, 0)))

@@ -58,6 +58,7 @@ tasks:
   defend_opponent: home
   prepare_opponent: home
   match_opponent: external
+  parked_ee_base: [0.62, 0.42]    # [m] opponent "parked" (an empty goal): the far robot's EE, own base frame
 
 figure8:
   centre_base: [0.8, 0.0]   # [m] crossing point of the figure eight, far robot's base frame

@@ -4,7 +4,8 @@
 joint commands from :meth:`AirHockeySim.set_command`; ``iiwa_2`` does too when the
 task's opponent is ``"external"``, otherwise the sim drives it (``"figure8"``: the
 hit task's pattern, ``"home"``: holds the home pose, ``"baseline"``: the challenge's
-baseline agent, :mod:`sim_bridge.baseline_opponent`, from the true puck position).
+baseline agent, :mod:`sim_bridge.baseline_opponent`, from the true puck position,
+``"parked"``: starts and holds with its mallet beside its goal, an empty goal).
 Every ``agent_dt`` of sim time the referee judges the step; its events place the puck
 (``restart_puck_table``) and send both robots home (``robots_home``).
 
@@ -213,6 +214,8 @@ class AirHockeySim:
         self._figure8 = FigureEightOpponent(self.kinematics, self.table, cfg.figure8)
         self._baseline = None
         self._q_home = self.robot.q_home_array.copy()
+        self._q_parked: np.ndarray | None = None
+        self._homes = [self._q_home] * len(self.ROBOTS)  # where each robot is sent home to
         self._q_lim = self.robot.q_max.copy()
         self._dq_lim = self.robot.dq_max.copy()
         self._qdq_lim = np.concatenate((self._q_lim, self._dq_lim))
@@ -279,7 +282,7 @@ class AirHockeySim:
 
     @property
     def opponent(self) -> str:
-        """How iiwa_2 is driven in the current task: "figure8", "home", "external" or "baseline"."""
+        """How iiwa_2 is driven in the current task: one of tasks.OPPONENTS."""
         return self._opponent
 
     @property
@@ -305,10 +308,11 @@ class AirHockeySim:
         start = sample_task_start(task, rng, self.table, self._task_config, self._referee_config)
         if opponent is not None:
             start = replace(start, opponent=opponent)
+        homes = [self._q_home, self._parked_q() if start.opponent == "parked" else self._q_home]
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        for sl in self._arm_q:
-            d.qpos[sl] = self._q_home
+        for sl, q_home in zip(self._arm_q, homes, strict=True):
+            d.qpos[sl] = q_home
         mujoco.mj_kinematics(m, d)
         self._ctl.mallet_servo_targets()
         for r in self.index.robots:
@@ -319,7 +323,8 @@ class AirHockeySim:
         self._fresh_level = 2
         self._steps = 0
         self._checks_step = -1
-        self._ctl.reset(0.0, [self._q_home] * len(self.ROBOTS))
+        self._ctl.reset(0.0, homes)
+        self._homes = homes
         self._task = task
         self._opponent = start.opponent
         self._last_t_target = [-math.inf] * len(self.ROBOTS)
@@ -334,6 +339,28 @@ class AirHockeySim:
         elif self._opponent == "baseline":
             self._baseline_opponent().reset(self._q_home, 0.0)
         return self.observe()
+
+    def _parked_q(self) -> np.ndarray:
+        """The far robot's joint positions for opponent "parked" (made on first use).
+
+        Raises:
+            ConfigError: ``tasks.parked_ee_base`` is outside the EE box or not reached.
+        """
+        if self._q_parked is None:
+            x, y = self._task_config.parked_ee_base
+            r = self.robot
+            if x < r.ee_x_min_base or abs(y) > r.ee_y_abs_max_base:
+                raise ConfigError(
+                    f"tasks.parked_ee_base ({x}, {y}) is outside the EE box (x >= "
+                    f"{r.ee_x_min_base}, |y| <= {r.ee_y_abs_max_base}); move it inside")
+            target = np.array([x, y, r.ee_z_base])
+            q, err = self.kinematics.inverse_position_nearest(target, self._q_home, self._q_home)
+            if not (np.all(np.isfinite(q)) and err < 1e-4
+                    and np.all(np.abs(q) <= r.limit_fraction * self._q_lim)):
+                raise ConfigError(f"tasks.parked_ee_base ({x}, {y}): no joint configuration within "
+                                  f"the limits reaches it (IK error {err:.4f} m); move it")
+            self._q_parked = q
+        return self._q_parked.copy()
 
     def _baseline_opponent(self):  # type: ignore[no-untyped-def]
         """The baseline agent playing iiwa_2, made on first use."""
@@ -500,9 +527,9 @@ class AirHockeySim:
             x, y = ev.restart_puck_table
             self._place_puck(np.array([x, y, 0.0]), np.zeros(3))
         if ev.robots_home:
-            for i in range(len(self.ROBOTS)):
-                duration = self._ctl.home_duration(i, self._q_home, t)
-                self._ctl.move_to(i, self._q_home, t, duration)
+            for i, q_home in enumerate(self._homes):
+                duration = self._ctl.home_duration(i, q_home, t)
+                self._ctl.move_to(i, q_home, t, duration)
                 self._homing_until[i] = t + duration
             self._opponent_paused = True
 

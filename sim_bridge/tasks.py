@@ -23,7 +23,10 @@ numbers live in params/referee.yaml (section ``tasks``; the lengths in the
   random half; opponent "external".
 
 An opponent "baseline" is the challenge's baseline agent driven by the sim
-(:mod:`sim_bridge.baseline_opponent`).
+(:mod:`sim_bridge.baseline_opponent`); "parked" holds the far robot with its
+mallet at ``parked_ee_base`` (its own base frame), beside its goal and out of
+the lines that shots into the mouth take: an empty goal, for measuring what the
+shot model predicts (its P(goal) has no opponent in it).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from sim_bridge.referee import TASKS, RefereeConfig, load_referee_config
 
 __all__ = ["TASKS", "OPPONENTS", "TaskConfig", "TaskStart", "load_task_config", "sample_task_start"]
 
-OPPONENTS = ("figure8", "home", "external", "baseline")
+OPPONENTS = ("figure8", "home", "external", "baseline", "parked")
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,9 @@ class TaskConfig:
     defend_opponent: str = param("home", choices=OPPONENTS)
     prepare_opponent: str = param("home", choices=OPPONENTS)
     match_opponent: str = param("external", choices=OPPONENTS)
+    parked_ee_base: tuple[float, ...] = param(
+        (0.62, 0.42), unit="m", length=2, lo=-2.0, hi=2.0,
+        doc='the far robot\'s EE (x, y in its base frame) for opponent "parked"')
 
     def validate(self) -> None:
         """Every range must be ordered (lo <= hi).

@@ -123,6 +123,27 @@ def test_opponent_driven_by_the_sim_takes_no_commands(sim: AirHockeySim) -> None
     assert sim.set_command("iiwa_2", _hold(sim)).accepted
 
 
+def test_a_parked_opponent_holds_its_mallet_beside_its_goal(sim: AirHockeySim) -> None:
+    from sim_bridge.tasks import load_task_config
+
+    x, y = load_task_config().parked_ee_base
+    park_table = np.array([sim.table.base_offset_x - x, -y])  # far base: rotated by pi
+    obs = sim.reset("hit", 5, opponent="parked")
+    assert sim.opponent == "parked"
+    assert sim.set_command("iiwa_2", _hold(sim)).reason == "not_external"
+    np.testing.assert_allclose(obs.robots["iiwa_2"].mallet_pos_table[:2], park_table, atol=1e-3)
+    for _ in range(100):  # 2 s
+        obs = sim.step()
+    np.testing.assert_allclose(obs.robots["iiwa_2"].mallet_pos_table[:2], park_table, atol=2e-3)
+    assert abs(park_table[1]) - sim.table.mallet_radius > 0.3   # clear of the goal mouth (0.125)
+    assert obs.status.violations["iiwa_2"] == dict.fromkeys(obs.status.violations["iiwa_2"], 0)
+    cfg = load_sim_config()
+    bad = AirHockeySim(dataclasses.replace(
+        cfg, tasks=dataclasses.replace(load_task_config(), parked_ee_base=(0.3, 0.0))))
+    with pytest.raises(ConfigError, match="parked_ee_base"):
+        bad.reset("hit", 5, opponent="parked")
+
+
 def test_garbage_commands_never_raise_or_exceed_torque_limits() -> None:
     # the reach check would refuse the bang-bang points; this test is about the torques
     cfg = load_sim_config()

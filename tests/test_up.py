@@ -23,7 +23,14 @@ import pytest
 import yaml
 
 from airli_ros.cli import main as airli
-from airli_ros.jobs.up import child_command, load_graph, record_topics, resolve_nodes
+from airli_ros.core.errors import ConfigError
+from airli_ros.jobs.up import (
+    child_command,
+    load_graph,
+    record_topics,
+    resolve_nodes,
+    self_play_launches,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 UP_WAIT_S = 60.0  # [s] cold start of the bridge (mujoco + rclpy) on 2 busy cores
@@ -95,6 +102,28 @@ def test_real_refuses_without_limits_and_confirmation(
     for text in says:
         assert text in err
     assert "starting" not in out
+
+
+def test_self_play_adds_the_far_robots_node_set_and_frees_it_from_the_bridge() -> None:
+    graph = load_graph()
+    values = dict(VALUES, task="match")
+    first = resolve_nodes(graph, "sim", values)
+    nodes = self_play_launches(graph, "sim", values, first)
+    assert len(nodes) == 11 and nodes[1:6] == first[1:]
+    bridge = nodes[0]
+    assert [v for k, v in bridge.params if k == "match_opponent"] == ["external"]
+    assert dict(first[0].params)["match_opponent"] == "baseline"
+    for ours, far in zip(first[1:], nodes[6:], strict=True):
+        assert far.name == ours.name and far.label == f"iiwa_2/{ours.name}"
+        assert far.namespace == "/iiwa_2" and far.fq_name == f"/iiwa_2/{ours.name}"
+        assert dict(far.params)["robot"] == "iiwa_2" and far.use_sim_time
+    assert len({n.label for n in nodes}) == len({n.fq_name for n in nodes}) == 11
+    real = dict(values, topics_file="topics_real")
+    for bad_profile, bad_values, why in (("real", real, "sim bridge"),
+                                         ("sim", VALUES, "plays a match")):
+        with pytest.raises(ConfigError, match=why):
+            self_play_launches(graph, bad_profile, bad_values,
+                               resolve_nodes(graph, bad_profile, bad_values))
 
 
 # ----------------------------------------------------------------------- processes
@@ -232,6 +261,24 @@ def test_compose_runs_the_set_in_one_process_and_stops_cleanly(
     assert rc == 0, lau.text()
     assert "done: every node stopped cleanly" in lau.text()
     assert not any(_alive(pid) for pid in pids)
+
+
+def test_self_play_composes_each_robots_nodes_in_a_process_of_its_own(
+        tmp_path: Path, launch: list[Launcher]) -> None:
+    lau = Launcher(["--sim", "--graph", str(_graph_file(tmp_path, ghost=False)), "--compose",
+                    "--self-play", "--clock-mode", "lockstep", "--quiet"])
+    launch.append(lau)
+    lau.wait_for(r"; composed; self-play$")
+    pids = {name: int(lau.wait_for(rf"node {name} up \(pid (\d+),").group(1))
+            for name in ("sim_bridge", "mode_selector", "iiwa_2/mode_selector")}
+    assert len(set(pids.values())) == 3
+    lau.wait_for(r"3 node\(s\) up in [\d.]+ s$")
+    lau.wait_for(r"health: sim_bridge OK \| mode_selector (OK|WARN)[^|]*"
+                 r"\| iiwa_2/mode_selector (OK|WARN)")
+    lau.proc.send_signal(signal.SIGINT)
+    rc = lau.finish()
+    assert rc == 0, lau.text()
+    assert not any(_alive(pid) for pid in pids.values())
 
 
 def test_a_killed_launcher_takes_its_nodes_along(tmp_path: Path, launch: list[Launcher]) -> None:

@@ -28,6 +28,12 @@ module is not in this checkout is reported ("unavailable: module missing") and t
 rest start. A node that dies is reported with its exit code (or signal) and the last
 lines of its stderr; the others keep running (``--restart`` starts it again).
 
+Self-play (``airli up --sim --self-play``): the same nodes again for the far robot
+(iiwa_2, namespace ``/iiwa_2``, its own section of the topics file), and the bridge
+told to take that robot's joint commands (``match_opponent:=external``); the launcher's
+lines call those nodes ``iiwa_2/NAME``. With ``--compose`` each robot's nodes share a
+process.
+
 Ctrl-C (or SIGTERM): SIGINT to every node's process group, a wait of
 ``shutdown_timeout_s``, then SIGKILL; a second Ctrl-C kills at once. Health: one
 line per ``status_period_s`` from ``/diagnostics`` (``airli up --status`` prints it
@@ -72,6 +78,7 @@ __all__ = [
     "GraphConfig",
     "load_graph",
     "resolve_nodes",
+    "self_play_launches",
     "child_command",
     "compose_command",
     "record_topics",
@@ -162,6 +169,8 @@ class NodeLaunch:
         use_sim_time: run on ``/clock``.
         clock_source: publishes ``/clock`` (the sim bridge); ``--compose`` keeps it in a
             process of its own, as the robot it stands in for is.
+        label: what the launcher's lines call it (default ``name``; the second robot's
+            nodes of ``--self-play`` are ``iiwa_2/NAME``).
     """
 
     name: str
@@ -171,6 +180,11 @@ class NodeLaunch:
     params: tuple[tuple[str, str], ...]
     use_sim_time: bool
     clock_source: bool = False
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.label:
+            object.__setattr__(self, "label", self.name)
 
     @property
     def fq_name(self) -> str:
@@ -284,6 +298,46 @@ def resolve_nodes(graph: GraphConfig, profile: str, values: Mapping[str, str]
                               args=args, params=params,
                               use_sim_time=prof.use_sim_time and not clock_source,
                               clock_source=clock_source))
+    return out
+
+
+_OTHER_ROBOT = {"iiwa_1": "iiwa_2", "iiwa_2": "iiwa_1"}  # the sim's two robots
+
+
+def self_play_launches(graph: GraphConfig, profile: str, values: Mapping[str, str],
+                       launches: Sequence[NodeLaunch]) -> list[NodeLaunch]:
+    """``launches`` plus a second set of our nodes that plays the far robot (``--self-play``).
+
+    The second set is the same nodes resolved for the other robot (its own namespace,
+    topics-file section and TableHome frame), labelled ``ROBOT/NAME``; the clock source
+    (the sim bridge) gets ``match_opponent:=external``, so that the far robot takes the
+    second set's joint commands instead of being driven by the sim.
+
+    Raises:
+        ConfigError: the profile has no sim bridge, the task is not a match, or the
+            topics file has no section for the other robot.
+    """
+    from airli_ros.core.topics import load_topics
+
+    if not graph.profiles[profile].bridge:
+        raise ConfigError(f"--self-play needs a profile with the sim bridge (--sim), not "
+                          f"{profile}: the bridge runs both robots")
+    if values["task"] != "match":
+        raise ConfigError(f"--self-play plays a match; the {values['task']} task has the sim's own "
+                          "opponent (leave --task out, or --task match)")
+    robot = values["robot"]
+    other = _OTHER_ROBOT.get(robot)
+    if other is None:
+        raise ConfigError(f"--self-play: robot {robot!r} is not one of the sim's "
+                          f"({', '.join(_OTHER_ROBOT)})")
+    load_topics(values["topics_file"], other)  # fail here, not in every node
+    wanted = {n.name for n in launches if not n.clock_source}
+    out = [dataclasses.replace(n, params=(*((k, v) for k, v in n.params if k != "match_opponent"),
+                                          ("match_opponent", "external")))
+           if n.clock_source else n for n in launches]
+    out += [dataclasses.replace(n, label=f"{other}/{n.name}")
+            for n in resolve_nodes(graph, profile, {**values, "robot": other})
+            if not n.clock_source and n.name in wanted]
     return out
 
 
@@ -514,11 +568,11 @@ def _health_line(health: _Health, launches: Sequence[NodeLaunch], stale_s: float
                  down: frozenset[str] = frozenset()) -> str:
     parts = []
     for n in launches:
-        if n.name in down:
-            parts.append(f"{n.name} DOWN")
+        if n.label in down:
+            parts.append(f"{n.label} DOWN")
             continue
         word, message = health.node_summary(n, stale_s)
-        text = f"{n.name} {word}"
+        text = f"{n.label} {word}"
         if word not in ("OK", "-") and message:
             text += f" ({message[:_MESSAGE_CHARS]})"
         parts.append(text)
@@ -611,28 +665,32 @@ class _Launcher:
                 available.append(n)
             else:
                 self.missing.append(n)
-                self.p.say(f"node {n.name} unavailable: module missing ({n.module})")
+                self.p.say(f"node {n.label} unavailable: module missing ({n.module})")
         return available
 
     def _make_procs(self, available: list[NodeLaunch]) -> None:
         tail = self.o.launcher.stderr_tail_lines
         if self.o.compose and available:
-            # our nodes share one process; the clock source (the sim bridge, which stands
-            # in for the robot and its tracker) keeps its own
+            # each robot's nodes share one process; the clock source (the sim bridge, which
+            # stands in for the robots and the tracker) keeps its own
             own = [n for n in available if n.clock_source]
-            ours = [n for n in available if not n.clock_source]
-            self.procs = [_Proc(n.name, [n], child_command(n), tail) for n in own]
-            if ours:
-                self.procs.append(_Proc("composed", ours, compose_command(ours), tail))
+            self.procs = [_Proc(n.label, [n], child_command(n), tail) for n in own]
+            groups: dict[str, list[NodeLaunch]] = {}
+            for n in available:
+                if not n.clock_source:
+                    groups.setdefault(n.namespace, []).append(n)
+            for k, (ns, ours) in enumerate(groups.items()):
+                label = "composed" if k == 0 else f"composed {ns.strip('/')}"
+                self.procs.append(_Proc(label, ours, compose_command(ours), tail))
         else:
-            self.procs = [_Proc(n.name, [n], child_command(n), tail) for n in available]
+            self.procs = [_Proc(n.label, [n], child_command(n), tail) for n in available]
 
     def _start(self, proc: _Proc, node: Any) -> None:
-        proc.old_gids = {n.name: _node_gids(node, n) for n in proc.launches}
+        proc.old_gids = {n.label: _node_gids(node, n) for n in proc.launches}
         proc.start(self.env, self.p)
-        names = ", ".join(n.name for n in proc.launches)
+        names = ", ".join(n.label for n in proc.launches)
         shown = " ".join(proc.argv[3:]) if len(proc.argv) > 3 else ""
-        if proc.label == "composed":
+        if proc.label.startswith("composed"):
             shown = f"{len(proc.launches)} nodes in one process"
         self.p.say(f"starting {names} (pid {proc.pid}): {shown}")
 
@@ -645,28 +703,28 @@ class _Launcher:
             if not proc.running():
                 continue
             for n in proc.launches:
-                if n.name in proc.up_at:
+                if n.label in proc.up_at:
                     continue
-                if n.name not in proc.in_graph_at:
-                    if _node_gids(node, n) - proc.old_gids.get(n.name, set()):
-                        proc.in_graph_at[n.name] = now
+                if n.label not in proc.in_graph_at:
+                    if _node_gids(node, n) - proc.old_gids.get(n.label, set()):
+                        proc.in_graph_at[n.label] = now
                     else:
                         continue
                 spinning = health.last_seen(n) > proc.started_at
-                if spinning or now - proc.in_graph_at[n.name] >= grace:
-                    proc.up_at[n.name] = now
-                    if self.failed.get(n.name) == _NEVER_UP:
-                        del self.failed[n.name]
+                if spinning or now - proc.in_graph_at[n.label] >= grace:
+                    proc.up_at[n.label] = now
+                    if self.failed.get(n.label) == _NEVER_UP:
+                        del self.failed[n.label]
                     how = "" if spinning else (f"; in the ROS graph, but no diagnostics named "
-                                               f"'{n.name}: ...' within {grace:g} s")
-                    self.p.say(f"node {n.name} up (pid {proc.pid}, "
+                                               f"'{n.label}: ...' within {grace:g} s")
+                    self.p.say(f"node {n.label} up (pid {proc.pid}, "
                                f"{now - proc.started_at:.1f} s{how})")
             for name, why in list(proc.compose_failures.items()):
                 if name not in self.failed:
                     self.failed[name] = f"could not be built: {why}"
                     self.p.say(f"node {name} FAILED in the composed process: {why}")
-            waiting = [n.name for n in proc.launches
-                       if n.name not in proc.up_at and n.name not in proc.compose_failures]
+            waiting = [n.label for n in proc.launches
+                       if n.label not in proc.up_at and n.label not in proc.compose_failures]
             if (waiting and not proc.late_reported
                     and now - proc.started_at > self.o.launcher.ready_timeout_s):
                 proc.late_reported = True
@@ -688,9 +746,9 @@ class _Launcher:
             proc.exit_code = rc
             proc.failures += 1
             proc.join_readers(0.5)
-            names = ", ".join(n.name for n in proc.launches)
+            names = ", ".join(n.label for n in proc.launches)
             for n in proc.launches:
-                self.failed[n.name] = _signal_text(rc)
+                self.failed[n.label] = _signal_text(rc)
             which, lines = proc.last_error_lines()
             head = (f"node {names} FAILED: {_signal_text(rc)}, {now - proc.started_at:.1f} s "
                     f"after its start (pid {proc.pid})")
@@ -711,7 +769,7 @@ class _Launcher:
 
     def _all_up(self) -> bool:
         """Every node is up, or has failed (died, or could not be composed)."""
-        return all(n.name in p.up_at or n.name in p.compose_failures or p.exit_code is not None
+        return all(n.label in p.up_at or n.label in p.compose_failures or p.exit_code is not None
                    for p in self.procs for n in p.launches)
 
     def _on_all_up(self, node: Any, t0: float) -> Any:
@@ -720,7 +778,7 @@ class _Launcher:
         ups = sum(len(p.up_at) for p in self.procs)
         text = f"{ups} node(s) up in {time.monotonic() - t0:.1f} s"
         if self.missing:
-            text += f"; unavailable: {', '.join(n.name for n in self.missing)}"
+            text += f"; unavailable: {', '.join(n.label for n in self.missing)}"
         self.p.say(text)
         self._report_services(node)
         self._check_command_publishers(node)
@@ -742,7 +800,7 @@ class _Launcher:
             for n in p.launches:
                 services = self._node_services(node, n)
                 if services:
-                    self.p.say(f"services of {n.name}: "
+                    self.p.say(f"services of {n.label}: "
                                + ", ".join(f"{s} [{t}]" for s, t in sorted(services))
                                + "  (call: airli topics call NAME)")
 
@@ -807,7 +865,8 @@ class _Launcher:
         prof = o.profile
         self.p.say(f"profile {o.profile_name} ({prof.description}); topics {o.topics_file} "
                    f"({o.robot}); ROS_DOMAIN_ID {self.env.get('ROS_DOMAIN_ID', '0')}, discovery "
-                   f"{prof.discovery_range}{'; composed' if o.compose else ''}")
+                   f"{prof.discovery_range}{'; composed' if o.compose else ''}"
+                   f"{'; self-play' if any(n.label != n.name for n in o.launches) else ''}")
         available = self._split_available()
         self._make_procs(available)
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = self.env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
@@ -840,8 +899,8 @@ class _Launcher:
                 some_up = any(p.up_at for p in self.procs)
                 if o.status_period_s > 0 and now >= next_status and some_up:
                     next_status = now + o.status_period_s
-                    down = frozenset(n.name for p in self.procs for n in p.launches
-                                     if not p.running() or n.name in p.compose_failures)
+                    down = frozenset(n.label for p in self.procs for n in p.launches
+                                     if not p.running() or n.label in p.compose_failures)
                     self.p.say(_health_line(health, [n for p in self.procs for n in p.launches],
                                             o.launcher.diagnostics_stale_s, down))
                 if all(p.exit_code is not None and p.restart_at is None for p in self.procs):
@@ -891,7 +950,7 @@ class _Launcher:
             p.exit_code = rc
             p.join_readers(1.0)
             took = time.monotonic() - stop_at[id(p)]
-            names = ", ".join(n.name for n in p.launches)
+            names = ", ".join(n.label for n in p.launches)
             if rc == 0:
                 self.p.say(f"{names} stopped ({_signal_text(rc)}, {took:.1f} s)")
             else:
@@ -900,7 +959,7 @@ class _Launcher:
                                       + (f"; last {which} lines:" if lines else ""),
                                       *[f"  | {line}" for line in lines]]))
                 for n in p.launches:
-                    self.failed.setdefault(n.name, f"{_signal_text(rc)} on shutdown")
+                    self.failed.setdefault(n.label, f"{_signal_text(rc)} on shutdown")
         for p in self.procs:  # processes that had died before: reap their group too
             p.signal_group(signal.SIGKILL)
 
@@ -909,11 +968,11 @@ class _Launcher:
             return EXIT_REFUSED
         for p in self.procs:
             for n in p.launches:
-                if n.name not in p.up_at and n.name not in self.failed and p.failures == 0:
-                    self.failed[n.name] = _NEVER_UP
+                if n.label not in p.up_at and n.label not in self.failed and p.failures == 0:
+                    self.failed[n.label] = _NEVER_UP
         problems = []
         if self.missing:
-            names = ", ".join(n.name for n in self.missing)
+            names = ", ".join(n.label for n in self.missing)
             problems.append(f"{len(self.missing)} unavailable ({names})")
         if self.failed:
             problems.append(f"{len(self.failed)} failed ("
@@ -1000,7 +1059,7 @@ def compose_main(argv: Sequence[str]) -> int:
         try:
             factories.append((n, _collect_factory(n.module, n.args)))
         except Exception as exc:  # noqa: BLE001 -- report the node, compose the others
-            fail(n.name, f"{type(exc).__name__}: {exc}")
+            fail(n.label, f"{type(exc).__name__}: {exc}")
     params = {n.fq_name: {"ros__parameters": {"use_sim_time": n.use_sim_time,
                                               **{k: (yaml.safe_load(v) if v != "''" else "")
                                                  for k, v in n.params}}}
@@ -1020,7 +1079,7 @@ def compose_main(argv: Sequence[str]) -> int:
             try:
                 built = factory()
             except Exception as exc:  # noqa: BLE001 -- report the node, run the others
-                fail(n.name, f"{type(exc).__name__}: {exc}")
+                fail(n.label, f"{type(exc).__name__}: {exc}")
                 continue
             nodes += [built] if isinstance(built, Node) else list(built)
         if not nodes:
@@ -1054,7 +1113,7 @@ def _status_once(opts: _Options, printer: _Printer) -> int:
         word, message = health.node_summary(n, opts.launcher.diagnostics_stale_s)
         in_graph = "in graph" if n.fq_name in names else "NOT in graph"
         bad += word != "OK"
-        printer.say(f"{n.name:<16} {in_graph:<13} {word:<5} {message}")
+        printer.say(f"{n.label:<16} {in_graph:<13} {word:<5} {message}")
     known = {k for n in opts.launches for k in (n.fq_name.strip("/"), n.name)}
     for name, (_, level, message) in sorted(statuses.items()):
         if _Health.owner(name) not in known:
@@ -1085,6 +1144,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run our nodes in one process on one executor (the sim bridge keeps "
                         "its own)")
     p.add_argument("--only", metavar="NAMES", help="start only these nodes (comma separated)")
+    p.add_argument("--self-play", action="store_true",
+                   help="sim match: a second set of our nodes plays the far robot (iiwa_2, in "
+                        "its own namespace) instead of the bridge's baseline agent")
     p.add_argument("--restart", action="store_true", help="start a node again when it dies")
     p.add_argument("--record", metavar="PATH", help="record the profile's bag topics to PATH")
     p.add_argument("--record-profiles", metavar="NAMES",
@@ -1147,6 +1209,8 @@ def _resolve_options(args: argparse.Namespace) -> _Options:
             raise ConfigError(f"--only: no node(s) {', '.join(unknown)} in profile {name}; "
                               f"known: {', '.join(n.name for n in launches)}")
         launches = [n for n in launches if n.name in wanted]
+    if args.self_play:
+        launches = self_play_launches(graph, name, values, launches)
     record_profiles = (tuple(s.strip() for s in args.record_profiles.split(",") if s.strip())
                        if args.record_profiles else prof.record_profiles)
     if args.record:
