@@ -99,7 +99,7 @@ MIN_BIN = 10          # [-] bins with fewer shots are shown but not judged
 CALIB_TOL = 0.1       # [-] |mean predicted - realised rate| target
 # goal rates of the report by bin: puck table x [m], puck speed [m/s], |planned
 # direction| [deg] (direct shots near 0, banks wide)
-X_BINS = ((-1.0, -0.6), (-0.6, -0.4), (-0.4, -0.2), (-0.2, 0.0))
+X_BINS = ((-1.0, -0.7), (-0.7, -0.55), (-0.55, -0.4), (-0.4, -0.3), (-0.3, -0.2), (-0.2, 0.0))
 SPEED_BINS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 10.0))
 DIR_BINS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0), (30.0, 181.0))
 DEFEND_TARGET = 0.9   # [-] fraction of contacts
@@ -646,14 +646,17 @@ Row = tuple[str, str, str, "bool | None"]
 
 def _rate_by_bin(shots: list[Shot], bins: tuple[tuple[float, float], ...],
                  key: Callable[[Shot], float], what: str, unit: str) -> list[Row]:
-    """Predicted and realised goal rate of the shots whose ``key`` falls in each bin."""
+    """Predicted and realised goal rate, and the direction error median / p90, of the
+    shots whose ``key`` falls in each bin."""
     rows: list[Row] = []
     for lo, hi in bins:
         sel = [s for s in shots if lo <= key(s) < hi]
         if sel:
+            err = [abs(s.dir_error_deg) for s in sel]
             rows.append((f"  {what} in [{lo:g}, {hi:g}){' ' + unit if unit else ''}: n {len(sel)}",
                          f"pred {np.mean([s.p_goal for s in sel]):.2f} real "
-                         f"{np.mean([s.goal for s in sel]):.2f}", "(explains)", None))
+                         f"{np.mean([s.goal for s in sel]):.2f}, direction error "
+                         f"{_pct(err, 50):.1f} / {_pct(err, 90):.1f} deg", "(explains)", None))
     return rows
 
 

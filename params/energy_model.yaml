@@ -5,13 +5,13 @@ command: python -m airli_ros.core.shooting train --data runs/shooting_dataset.np
 seed: 0
 dataset_size: 2000
 dataset_seed: 0
-dataset_seconds: 259.3
-train_seconds: 198.7
+dataset_seconds: 386.6
+train_seconds: 119.1
 puck_model: learned
 speed_source: map
-final_train_loss: 2.6527
-final_val_loss: 2.5769
-final_val_median_abs_err_deg: 1.115
+final_train_loss: 3.1965
+final_val_loss: 3.3145
+final_val_median_abs_err_deg: 1.034
 energy_model:
   hidden:
   - 64

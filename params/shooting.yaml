@@ -24,13 +24,18 @@ cost:
   rollout_max_substep: 0.08  # [s] sub-step of the offline solver's own puck model (exact flow; saves time)
   mallet_margin: 0.0      # [m] kept inside the EE box at the contact
   # Execution noise: what our stack realises around a planned contact, measured in the sim
-  # by bench/contact_sim.py (500 shots, session 4: realised / planned mallet speed 0.86
-  # median, p10 0.61, p90 0.93; post-contact direction off by 1.2 deg median, 13-16 deg
-  # p90, part of it from the slow mallet). Each Monte-Carlo draw realises its own angle
-  # and speed; 0 / 1 / 0 is a perfect executor.
-  exec_angle_sigma: 0.06  # [rad] std of the realised contact angle around the planned one
-  exec_speed_scale: 0.86  # [-] mean realised / planned mallet speed
-  exec_speed_sigma: 0.12  # [-] relative std of that ratio
+  # by bench/contact_sim.py --opponent parked (500 shots into an empty goal): realised /
+  # planned mallet speed 0.96 median (p10 0.82, p90 0.99); post-contact direction off by
+  # 0.5-0.6 deg median (1.2-1.3 p90) for contacts at table x in [-0.7, -0.4), 0.8 / 2.8
+  # in [-0.4, -0.3), 3.1 / 8.9 in [-0.3, -0.2) (the arm near its reach) and 5.3 deg median
+  # deeper than -0.7 (base x < 0.81, the arm near its retracted bound). Each Monte-Carlo
+  # draw realises its own angle (std by the puck's base x, knots below) and speed;
+  # 0 / 1 / 0 is a perfect executor.
+  exec_angle_sigma: 0.05  # [rad] std of the realised contact angle (when the knot table is empty)
+  exec_angle_sigma_x: [0.75, 0.83, 0.88, 1.10, 1.16, 1.26]  # [m] puck base x knots ...
+  exec_angle_sigma_by_x: [0.14, 0.05, 0.016, 0.016, 0.03, 0.08]  # [rad] ... and the std there
+  exec_speed_scale: 0.96  # [-] mean realised / planned mallet speed
+  exec_speed_sigma: 0.08  # [-] relative std of that ratio
 
 dataset:
   x_min: 0.70             # [m] puck x at the contact (hit region)

@@ -3,7 +3,7 @@
 n: 2000
 seed: 0
 workers: 2
-seconds: 259.3
+seconds: 386.6
 puck_model: learned
 speed_source: map
 cost:
@@ -25,9 +25,23 @@ cost:
   goal_softness: 0.01
   rollout_max_substep: 0.08
   mallet_margin: 0.0
-  exec_angle_sigma: 0.06
-  exec_speed_scale: 0.86
-  exec_speed_sigma: 0.12
+  exec_angle_sigma: 0.05
+  exec_angle_sigma_x:
+  - 0.75
+  - 0.83
+  - 0.88
+  - 1.1
+  - 1.16
+  - 1.26
+  exec_angle_sigma_by_x:
+  - 0.14
+  - 0.05
+  - 0.016
+  - 0.016
+  - 0.03
+  - 0.08
+  exec_speed_scale: 0.96
+  exec_speed_sigma: 0.08
 dataset:
   x_min: 0.7
   x_max: 1.4
@@ -36,5 +50,5 @@ dataset:
   states_per_task: 8
 command: python -m airli_ros.core.shooting generate --n 2000 --seed 0 --workers 2
   --out runs/shooting_dataset.npz --meta-out params/shooting_dataset_meta.yaml --no-progress
-p_star_mean: 0.7284
-cost_star_mean: -0.9189
+p_star_mean: 0.8094
+cost_star_mean: -1.0059

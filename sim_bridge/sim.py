@@ -294,6 +294,9 @@ class AirHockeySim:
               opponent: str | None = None) -> SimObservation:
         """Start ``task`` from its sampled start state; both robots settled at home.
 
+        With opponent "parked" the far robot is settled at its park instead
+        (``tasks.parked_ee_base``), and a restart sends it back there.
+
         Args:
             task: hit | defend | prepare | match.
             seed: seed of the start state.

@@ -17,6 +17,7 @@ from airli_ros.core.energy_model import (
     sample_argmin,
     train_energy_arrays,
 )
+from airli_ros.core.errors import ConfigError
 from airli_ros.core.geometry import load_robot, load_table
 from airli_ros.core.params import PARAMS_DIR
 from airli_ros.core.puck_dynamics import (
@@ -47,7 +48,8 @@ ROBOT = load_robot()
 BOX = MalletBox.from_facts(TABLE, ROBOT)
 PARAMS = load_shooting_params()
 # a perfect executor: the geometry tests are about the cost, not about our stack's aim
-PERFECT = replace(PARAMS.cost, exec_angle_sigma=0.0, exec_speed_scale=1.0, exec_speed_sigma=0.0)
+PERFECT = replace(PARAMS.cost, exec_angle_sigma=0.0, exec_angle_sigma_x=(), exec_angle_sigma_by_x=(),
+                  exec_speed_scale=1.0, exec_speed_sigma=0.0)
 X_END = TABLE.base_offset_x + TABLE.x_rim - TABLE.puck_radius  # end-rim contact line, base frame
 NOISELESS = PhysicsParams(
     free_pos_noise=0.0, free_vel_noise=0.0, free_vel_noise_speed=0.0, wall_pos_noise=0.0,
@@ -145,16 +147,43 @@ def test_bank_shot_when_the_mallet_cannot_take_the_direct_line(noisy_model, quie
 
 def test_execution_noise_trades_a_bank_for_a_direct_shot(noisy_model) -> None:  # type: ignore[no-untyped-def]
     """For a perfect executor the best shot from (0.9, -0.3) is a bank off the side rim;
-    with the stack's measured aim and speed errors (params/shooting.yaml) the direct
-    shot scores more often, at a lower P(goal) than the perfect bank promised."""
+    for a sloppy one (aim std 0.06 rad, mallet speed 0.86 +- 0.12 of the plan: what the
+    stack did in the sim before its run-up was fixed) the direct shot scores more often,
+    at a lower P(goal) than the perfect bank promised."""
     s = np.array([0.9, -0.3, 0.2, 0.0])
     sb = make_speed_bound(PARAMS)  # the max-speed map: the direct line is slow from here
+    sloppy = replace(PARAMS.cost, exec_angle_sigma=0.06, exec_angle_sigma_x=(),
+                     exec_angle_sigma_by_x=(), exec_speed_scale=0.86, exec_speed_sigma=0.12)
     perfect = solve_shot(s, noisy_model, sb, PERFECT, table=TABLE, box=BOX)
-    real = solve_shot(s, noisy_model, sb, PARAMS.cost, table=TABLE, box=BOX)
-    assert PARAMS.cost.exec_angle_sigma > 0.0 and PARAMS.cost.exec_speed_scale < 1.0
+    real = solve_shot(s, noisy_model, sb, sloppy, table=TABLE, box=BOX)
     assert abs(math.degrees(perfect.a_star)) > 25.0
     assert abs(math.degrees(real.a_star)) < 20.0
     assert real.p_goal < perfect.p_goal - 0.1
+
+
+def test_execution_aim_noise_by_puck_x(noisy_model) -> None:  # type: ignore[no-untyped-def]
+    """A knot table of the aim noise: interpolated, held beyond the ends, checked at load;
+    a flat table is the constant noise, and more noise where the puck is costs P(goal)."""
+    base = replace(PARAMS.cost, exec_angle_sigma=0.03, exec_angle_sigma_x=(),
+                   exec_angle_sigma_by_x=(), mc_samples=16)
+    table = replace(base, exec_angle_sigma_x=(0.8, 1.2), exec_angle_sigma_by_x=(0.02, 0.06))
+    assert [table.exec_angle_sigma_at(x) for x in (0.5, 0.8, 1.0, 1.2, 2.0)] == pytest.approx(
+        [0.02, 0.02, 0.04, 0.06, 0.06])
+    assert base.exec_angle_sigma_at(1.0) == 0.03
+    for xs, sig, why in (((0.8, 1.2), (0.02,), "one value per knot"),
+                         ((1.2, 0.8), (0.02, 0.06), "increase strictly")):
+        with pytest.raises(ConfigError, match=why):
+            replace(base, exec_angle_sigma_x=xs, exec_angle_sigma_by_x=sig).validate()
+    sb = make_speed_bound(PARAMS)
+    s, a = np.array([0.8, 0.0, 0.0, 0.0]), np.array([0.0, 0.1])
+
+    def curve(params):  # type: ignore[no-untyped-def]
+        return shot_cost(s, a, noisy_model, sb, params, np.random.default_rng(5), table=TABLE, box=BOX)
+
+    flat = replace(base, exec_angle_sigma_x=(0.7, 1.3), exec_angle_sigma_by_x=(0.03, 0.03))
+    np.testing.assert_array_equal(curve(flat).p_goal, curve(base).p_goal)
+    wide = replace(base, exec_angle_sigma_x=(0.7, 1.3), exec_angle_sigma_by_x=(0.12, 0.12))
+    assert curve(wide).p_goal[0] < curve(base).p_goal[0] - 0.1
 
 
 def test_infeasible_angles_cost_the_most(noisy_model) -> None:  # type: ignore[no-untyped-def]

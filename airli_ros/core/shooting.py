@@ -177,6 +177,13 @@ class CostParams:
     exec_angle_sigma: float = param(
         0.0, unit="rad", lo=0.0, hi=1.0,
         doc="execution: std of the contact angle the stack realises around the planned one")
+    exec_angle_sigma_x: tuple[float, ...] = param(
+        (), unit="m", lo=-5.0, hi=5.0,
+        doc="execution: puck x (base frame) knots of exec_angle_sigma_by_x, increasing; "
+            "empty: exec_angle_sigma everywhere")
+    exec_angle_sigma_by_x: tuple[float, ...] = param(
+        (), unit="rad", lo=0.0, hi=1.0,
+        doc="execution: std of the contact angle at those knots (linear between, held beyond)")
     exec_speed_scale: float = param(
         1.0, unit="-", lo=0.1, hi=2.0,
         doc="execution: mean realised / planned mallet speed at the contact")
@@ -186,6 +193,18 @@ class CostParams:
     def validate(self) -> None:
         if self.angle_max <= self.angle_min:
             raise ConfigError("shooting.yaml: cost.angle_max must exceed angle_min")
+        xs, sig = self.exec_angle_sigma_x, self.exec_angle_sigma_by_x
+        if len(xs) != len(sig):
+            raise ConfigError(f"shooting.yaml: cost.exec_angle_sigma_x has {len(xs)} knots but "
+                              f"exec_angle_sigma_by_x {len(sig)} values; give one value per knot")
+        if any(b <= a for a, b in zip(xs, xs[1:])):
+            raise ConfigError("shooting.yaml: cost.exec_angle_sigma_x must increase strictly")
+
+    def exec_angle_sigma_at(self, x: float) -> float:
+        """[rad] std of the realised contact angle for a puck at base-frame x [m]."""
+        if not self.exec_angle_sigma_x:
+            return self.exec_angle_sigma
+        return float(np.interp(x, self.exec_angle_sigma_x, self.exec_angle_sigma_by_x))
 
     @property
     def angle_range(self) -> tuple[float, float]:
@@ -586,11 +605,11 @@ def shot_cost(
     vx_goal = np.zeros(m)
     idx = np.flatnonzero(feasible)
     if idx.size:
-        execution = (params.exec_angle_sigma > 0.0 or params.exec_speed_sigma > 0.0
-                     or params.exec_speed_scale != 1.0)
+        sigma = params.exec_angle_sigma_at(float(s[0]))
+        execution = sigma > 0.0 or params.exec_speed_sigma > 0.0 or params.exec_speed_scale != 1.0
         if execution:
             ze = _balanced_exec_normals(k, rng)
-            a_draw = a[idx][:, None] + params.exec_angle_sigma * ze[None, :, 0]  # (g, k)
+            a_draw = a[idx][:, None] + sigma * ze[None, :, 0]  # (g, k)
             pos_d, vel_d = contact_mallet_state(s[:2], a_draw.reshape(-1), speed_map, table)
             scale = params.exec_speed_scale * np.maximum(1.0 + params.exec_speed_sigma * ze[:, 1], 0.0)
             vel_d = vel_d * np.tile(scale, idx.size)[:, None]
