@@ -32,7 +32,11 @@ Clock modes (``clock_mode``):
   than ``late_tick_tolerance_s`` after its slot counts as a late tick.
 * ``lockstep``: each command of iiwa_1 (accepted or not) advances one control
   period; the period's observations, then ``/clock``, are published after it.
-  Same seed + same commands give bit-identical states.
+  When iiwa_2 is external and one of its commands has been accepted this episode (a
+  second node set plays it, e.g. self-play), the period advances once both robots
+  have sent a command (accepted or not) for it, so neither side's compute time shows
+  in the game; a second set that stops commanding then stops the clock, as a silent
+  iiwa_1 does. Same seed + same commands give bit-identical states.
 * ``fast``: the physics runs as fast as it can (a zero-period timer, one step per
   call), publishing as it goes; nodes follow on ``/clock``.
 
@@ -294,6 +298,8 @@ class BridgeNode(Node):
         self._queue: list[tuple[float, int, Publisher, Any]] = []
         self._seq = 0
         self._state = "paused"
+        self._lockstep_seen: set[str] = set()  # robots whose command this period has come
+        self._external_commanded = False  # an iiwa_2 (external) command was accepted this episode
         self._origin_s = p.time_origin_s
         self._steps = 0
         self._episodes = 0
@@ -589,11 +595,23 @@ class BridgeNode(Node):
                 self._handle_command(robot, msg)
             except Exception as exc:  # noqa: BLE001 -- no input may stop the bridge
                 self._reject(robot, "internal", repr(exc))
-            if robot == OURS and self.params.clock_mode == "lockstep" and self._state == "playing":
+            if self.params.clock_mode == "lockstep" and self._state == "playing" \
+                    and self._lockstep_due(robot):
                 try:
                     self._advance_period()
                 except Exception as exc:  # noqa: BLE001
                     self._internal_error("lockstep", exc)
+
+    def _lockstep_due(self, robot: str) -> bool:
+        """Whether ``robot``'s command completes the period's set (ours, and iiwa_2 when external)."""
+        waits_for = {OURS, THEIRS} if self._external_commanded else {OURS}
+        if robot not in waits_for:
+            return False
+        self._lockstep_seen.add(robot)
+        if self._lockstep_seen < waits_for:
+            return False
+        self._lockstep_seen.clear()
+        return True
 
     def _handle_command(self, robot: str, msg: JointTrajectory) -> None:
         if self._state != "playing":
@@ -647,6 +665,8 @@ class BridgeNode(Node):
         if data.t != 0.0:
             self._last_stamp[robot] = data.t
         self._diag.increment(f"{robot}/accepted")
+        if robot == THEIRS:
+            self._external_commanded = True
 
     # ---------------------------------------------------------------- episodes
     def _reset_episode(self, task: str, seed: int) -> tuple[bool, str]:
@@ -662,6 +682,8 @@ class BridgeNode(Node):
             return False, f"sim reset failed: {exc}"
         self._rng = np.random.default_rng([int(seed), _MOCAP_STREAM])
         self._queue.clear()
+        self._lockstep_seen.clear()
+        self._external_commanded = False
         self._steps = 0
         for gate in (self._js_gate, self._mocap_gate, self._clock_gate):
             gate.reset()

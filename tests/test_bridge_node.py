@@ -332,6 +332,26 @@ def test_lockstep_is_deterministic_through_ros(ctx: Context, sim: AirHockeySim) 
     assert np.all(np.diff(clocks) == 20_000_000)  # one /clock per period
 
 
+def test_lockstep_waits_for_an_external_far_robot_once_it_commands(
+        ctx: Context, sim: AirHockeySim) -> None:
+    """Self-play in lockstep: a period advances once both robots have commanded it, but
+    a far robot that never commands (nobody plays it) does not hold the clock."""
+    with running(ctx, sim, clock_mode="lockstep", task="match", match_opponent="external") as (
+            bridge, probe):
+        def clocks_after(robot: str, settle_s: float = 0.3) -> int:
+            probe.cmd_pubs[robot].publish(command(bridge.ros_time_s(), Q_HOME, robot=robot))
+            time.sleep(settle_s)
+            return probe.n("clock")
+
+        start = probe.n("clock")
+        assert clocks_after("iiwa_1") == start + 1          # iiwa_2 silent: ours alone advances
+        assert clocks_after("iiwa_2") == start + 1          # iiwa_2 joins: this period waits for ours
+        assert clocks_after("iiwa_1") == start + 2
+        assert clocks_after("iiwa_1") == start + 2          # ours again, alone: waits for iiwa_2
+        assert clocks_after("iiwa_2") == start + 3
+        assert bridge.diagnostics.count("iiwa_2/accepted") == 2
+
+
 def test_lockstep_command_stamped_ahead_starts_at_its_stamp(
     ctx: Context, sim: AirHockeySim
 ) -> None:
