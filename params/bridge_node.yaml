@@ -31,4 +31,5 @@ command_max_lead_s: 0.1      # [s] a command stamped further ahead than this is 
 command_max_horizon_s: 0.5   # [s] largest time_from_start accepted (0 means one control period)
 late_tick_tolerance_s: 0.001 # [s] realtime: a physics step done later than this after its slot is late
 max_catchup_steps: 5         # [-] realtime: physics steps per timer tick at most (older backlog is skipped)
+lockstep_resend_s: 1.0       # [s] lockstep: no step for this long (wall time) -> re-send joint states and /clock (late-started nodes); 0: never
 log_period_s: 2.0            # [s] at most one log line per rejection reason in this period

@@ -32,6 +32,8 @@ shoot:
                             #     with reach_accel 12: hit 43/60 -> 49/60 on seeds 1000-1059, 68 -> 78 of
                             #     100 on 2000-2099 (the arm starts in the challenge's slower pose). The same
                             #     ratio scales reach_accel (the run-up): 77 -> 85 of 100 on 2000-2099
+  t_max_resting: 2.0        # [s] latest contact for a puck slower than resting_speed (its run-up may be long)
+  resting_speed: 0.05       # [m/s]
 
 defend:
   t_min: 0.2                # [s] earliest intercept, from now (time for the mallet to get set)

@@ -36,7 +36,11 @@ Clock modes (``clock_mode``):
   second node set plays it, e.g. self-play), the period advances once both robots
   have sent a command (accepted or not) for it, so neither side's compute time shows
   in the game; a second set that stops commanding then stops the clock, as a silent
-  iiwa_1 does. Same seed + same commands give bit-identical states.
+  iiwa_1 does. Same seed + same commands give bit-identical states. Nodes started
+  after the bridge (``airli up``, separate processes) missed the period's joint
+  states and ``/clock``, so nothing would command: after ``lockstep_resend_s`` of
+  wall time without a step the bridge publishes them again (joint states and
+  ``/clock`` only, no mocap, so no noise is drawn; counter ``lockstep/resent``).
 * ``fast``: the physics runs as fast as it can (a zero-period timer, one step per
   call), publishing as it goes; nodes follow on ``/clock``.
 
@@ -186,6 +190,9 @@ class BridgeParams:
     late_tick_tolerance_s: float = param(0.001, unit="s", lo=0.0, hi=0.1,
                                          doc="a step later than this after its slot is late")
     max_catchup_steps: int = param(5, lo=1, hi=1000, doc="physics steps per realtime tick at most")
+    lockstep_resend_s: float = param(1.0, unit="s", lo=0.0, hi=60.0,
+                                     doc="lockstep: re-send the period's joint states and /clock "
+                                         "after this long (wall time) without a step; 0: never")
     log_period_s: float = param(2.0, unit="s", lo=0.0, hi=3600.0,
                                 doc="one log line per rejection reason per period")
 
@@ -336,6 +343,9 @@ class BridgeNode(Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/pause", self._on_pause)
         self.create_timer(1.0 / p.status_rate_hz, self._on_status_timer, clock=steady_clock())
+        self._last_advance_wall = time.monotonic()
+        if p.clock_mode == "lockstep" and p.lockstep_resend_s > 0.0:
+            self.create_timer(p.lockstep_resend_s / 4.0, self._on_lockstep_watch, clock=steady_clock())
         self._tick_timer = None
         if p.clock_mode == "realtime":
             self._tick_timer = self.create_timer(self._dt, self._on_realtime_tick, clock=steady_clock())
@@ -514,6 +524,30 @@ class BridgeNode(Node):
                 break
             self._step_once()
         self._publish_clock()
+        self._last_advance_wall = time.monotonic()
+
+    def _on_lockstep_watch(self) -> None:
+        """Lockstep: re-send the present's joint states and /clock after a wall-time stall."""
+        with self._lock:
+            if self._state != "playing" \
+                    or time.monotonic() - self._last_advance_wall < self.params.lockstep_resend_s:
+                return
+            try:
+                obs = self.sim.observe()
+                stamp = self._origin_s + obs.t
+                for r in ROBOTS:
+                    ro = obs.robots[r]
+                    self._js_pubs[r].publish(joint_state_to_msg(JointStateData(
+                        t=stamp, names=self.topics[r].joint_names, q=ro.q, dq=ro.dq, tau=ro.tau)))
+                self._publish_clock()
+            except Exception as exc:  # noqa: BLE001
+                self._internal_error("lockstep_resend", exc)
+                return
+            self._last_advance_wall = time.monotonic()
+            self._diag.increment("lockstep/resent")
+            self._log.warn("lockstep/resent",
+                           f"lockstep: no command for {self.params.lockstep_resend_s:g} s (wall "
+                           f"time); re-sent the joint states and /clock of t={obs.t:.3f} s")
 
     def _on_realtime_tick(self) -> None:
         with self._lock:
@@ -700,6 +734,7 @@ class BridgeNode(Node):
         else:
             self._pause_ticks()
         self._episodes += 1
+        self._last_advance_wall = time.monotonic()
         self._diag.increment("resets")
         return True, f"task {task}, seed {seed}, {self._state}"
 

@@ -352,6 +352,28 @@ def test_lockstep_waits_for_an_external_far_robot_once_it_commands(
         assert bridge.diagnostics.count("iiwa_2/accepted") == 2
 
 
+def test_lockstep_re_sends_the_period_to_nodes_that_started_late(
+        ctx: Context, sim: AirHockeySim) -> None:
+    """Without a command for lockstep_resend_s (wall time) the bridge publishes the present's
+    joint states and /clock again (same stamp, no mocap, the sim does not move); a command
+    then advances the period as before."""
+    with running(ctx, sim, clock_mode="lockstep", lockstep_resend_s=0.2) as (bridge, probe):
+        t0 = bridge.ros_time_s()
+        n_clock, n_js, n_mocap = probe.n("clock"), probe.n("js/iiwa_1"), probe.n("puck/iiwa_1")
+        time.sleep(0.75)
+        resent = bridge.diagnostics.count("lockstep/resent")
+        assert 2 <= resent <= 4
+        assert probe.n("clock") - n_clock == resent
+        assert probe.n("js/iiwa_1") - n_js == resent
+        assert probe.n("puck/iiwa_1") == n_mocap
+        assert bridge.ros_time_s() == t0
+        stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                  for _, m in list(probe.msgs["js/iiwa_1"])[n_js:]]
+        assert np.allclose(stamps, t0, atol=1e-9)
+        lockstep_period(probe, command(t0, Q_HOME))
+        assert bridge.ros_time_s() == pytest.approx(t0 + 0.02)
+
+
 def test_lockstep_command_stamped_ahead_starts_at_its_stamp(
     ctx: Context, sim: AirHockeySim
 ) -> None:

@@ -164,6 +164,32 @@ def test_a_shot_waits_for_a_contact_state_the_mallet_can_reach() -> None:
     assert again.valid and again.t_contact == pytest.approx(plan.t_contact, abs=1e-9)
 
 
+def test_a_resting_puck_whose_run_up_is_long_is_met_later() -> None:
+    """A resting puck far from the mallet, whose run-up fits no contact before t_max, is
+    not left alone (that ends in the 15 s fault): it is met later, up to t_max_resting."""
+    puck = belief([1.175, -0.36, 0.0, 0.0])
+    base = replace(CP.shoot, reach_accel=4.0, reach_time_fraction=0.8, posture_speed=False,
+                   t_max_resting=0.0)
+
+    def planner(**changes: float) -> ShootContactPlanner:
+        return ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP),
+                                   replace(base, **changes), CP.common, TABLE, ROBOT)
+
+    assert not planner().plan(puck, HOME, 0.0).valid  # the window alone has no time for it
+    patient = planner(t_max_resting=2.5)
+    later = patient.plan(puck, HOME, 0.0)
+    assert later.valid, later.reason
+    assert base.t_max < later.t_contact <= 2.5 + 1e-9
+    need = float(patient._time_needed(HOME.pos, HOME.vel, later.mallet_pos[None],
+                                      later.mallet_vel[None], 4.0)[0])
+    assert 0.8 * later.t_contact >= need - 1e-9
+    assert 0.8 * (later.t_contact - CP.common.path_dt) < need + 0.05  # not much later
+    full = SPEED.max_speed(later.mallet_pos, later.angle)
+    assert np.linalg.norm(later.mallet_vel) == pytest.approx(full, rel=1e-9)  # at full speed
+    # a puck in motion (above resting_speed) keeps the short window
+    assert not patient.plan(belief([1.175, -0.36, 0.06, 0.0]), HOME, 0.0).valid
+
+
 def test_shot_speed_is_what_the_present_arm_configuration_gives() -> None:
     from airli_ros.core.kinematics import IiwaKinematics
 

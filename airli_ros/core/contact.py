@@ -134,6 +134,11 @@ class ShootContactParams:
                    "gives at the mallet against the speed map's configuration there (below 1 "
                    "until the arm is in its striking posture); the run-up's reach_accel is "
                    "scaled by the same ratio")
+    t_max_resting: float = param(
+        0.0, unit="s", lo=0.0, hi=5.0,
+        doc="> t_max: latest contact for a puck slower than resting_speed (a resting puck has "
+            "no hurry; its run-up may need more than t_max)")
+    resting_speed: float = param(0.05, unit="m/s", lo=0.0, hi=1.0, doc="... see t_max_resting")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min:
@@ -630,13 +635,16 @@ class ShootContactPlanner(_Base):
             return ContactPlan.invalid(self.mode, t, why)
         p = self.params
         committed = self._committed_time(t)
-        path = self._path(belief, t + p.t_max, committed)
+        t_max = p.t_max
+        if p.t_max_resting > t_max and float(np.hypot(*belief.mean[2:4])) < p.resting_speed:
+            t_max = p.t_max_resting
+        path = self._path(belief, t + t_max, committed)
         s = path.states
         ahead = path.t - t
         speed = np.hypot(s[:, 2], s[:, 3])
         inside = ((s[:, 0] >= p.x_min) & (s[:, 0] <= p.x_max) & (np.abs(s[:, 1]) <= p.y_abs_max)
                   & (speed <= p.speed_max))
-        window = (ahead >= p.t_min - 1e-9) & (ahead <= p.t_max + 1e-9)
+        window = (ahead >= p.t_min - 1e-9) & (ahead <= t_max + 1e-9)
         is_committed = np.zeros(ahead.size, dtype=bool)
         if committed is not None:
             is_committed = np.abs(path.t - committed) <= 1e-9

@@ -1042,8 +1042,10 @@ def compose_main(argv: Sequence[str]) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
 
-    from airli_ros.nodes.common import spin_executor
+    from airli_ros.nodes.common import quiet_interrupted_futures, spin_executor, stop_on_signals
 
     if len(argv) != 2 or argv[0] != "--compose-child":
         print("usage: python -m airli_ros.jobs.up --compose-child JSON", file=sys.stderr)
@@ -1073,8 +1075,13 @@ def compose_main(argv: Sequence[str]) -> int:
         if n.namespace.strip("/"):
             ros_args += ["-r", f"{n.name}:__ns:={n.namespace}"]
     nodes: list[Node] = []
+    # as each node's own process does (airli_ros.nodes.common.run_node): Ctrl-C / SIGTERM
+    # ends the spin after the running callback, and only then is the context shut down
+    quiet_interrupted_futures()
+    stop = Future()
+    restore = stop_on_signals(stop)
     try:
-        rclpy.init(args=["airli-compose", *ros_args])
+        rclpy.init(args=["airli-compose", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
         for n, factory in factories:
             try:
                 built = factory()
@@ -1084,17 +1091,20 @@ def compose_main(argv: Sequence[str]) -> int:
             nodes += [built] if isinstance(built, Node) else list(built)
         if not nodes:
             return 1
+        if stop.done():  # stopped while the nodes were being built
+            return 0
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
-        spin_executor(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spin_executor(executor, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):  # a second Ctrl-C
         pass
     finally:
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
         os.unlink(params_file)
+        restore()
     return 0
 
 

@@ -51,6 +51,7 @@ from airli_ros.core.params import from_mapping
 __all__ = [
     "add_node_arguments",
     "quiet_interrupted_futures",
+    "stop_on_signals",
     "QOS_SENSOR",
     "QOS_SENSOR_SUB",
     "QOS_COMMAND",
@@ -708,7 +709,7 @@ def quiet_interrupted_futures() -> None:
     sys.unraisablehook = hook
 
 
-def _stop_on_signals(stop: Future) -> Callable[[], None]:
+def stop_on_signals(stop: Future) -> Callable[[], None]:
     """Make SIGINT / SIGTERM complete ``stop``; return a function that restores the old handlers.
 
     The handler runs in the main thread between two bytecodes, often inside a node's
@@ -740,7 +741,7 @@ def run_node(
     """Init rclpy, build the node(s), spin them with an EventsExecutor, stop on Ctrl-C.
 
     rclpy's own signal handler is off: on SIGINT / SIGTERM the spin stops after the
-    callback that is running (:func:`_stop_on_signals`), then the nodes are destroyed and
+    callback that is running (:func:`stop_on_signals`), then the nodes are destroyed and
     the context shut down, so no callback publishes into a context that is gone.
 
     Args:
@@ -755,7 +756,7 @@ def run_node(
     """
     quiet_interrupted_futures()
     stop = Future()
-    restore = _stop_on_signals(stop)
+    restore = stop_on_signals(stop)
     nodes: list[Node] = []
     try:
         rclpy.init(args=list(args) if args is not None else None,
