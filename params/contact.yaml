@@ -34,6 +34,10 @@ shoot:
                             #     ratio scales reach_accel (the run-up): 77 -> 85 of 100 on 2000-2099
   t_max_resting: 2.0        # [s] latest contact for a puck slower than resting_speed (its run-up may be long)
   resting_speed: 0.05       # [m/s]
+  quality_margin: 0.02      # [-] a new contact: the first whose predicted P(goal) (energy model quality head)
+                            #     is within this of the window's best (< 0: the first feasible). Hit, seeds
+                            #     1000-1699: 609 -> 614 of 700; deep starts (base x >= 1.2, seeds 1200-1699)
+                            #     fail 26 % -> 17 %, near ones (x < 1.0) 14 % -> 16 %
 
 defend:
   t_min: 0.2                # [s] earliest intercept, from now (time for the mallet to get set)

@@ -120,7 +120,8 @@ def test_shot_contact_geometry_timing_and_commitment(planners: ModalContactPlann
 
 
 def test_shot_contact_time_is_the_first_in_the_hit_region() -> None:
-    position_only = replace(CP.shoot, reach_accel=0.0)  # the run-up rule: the next test
+    # without the run-up rule and the choice by predicted P(goal) (tested below)
+    position_only = replace(CP.shoot, reach_accel=0.0, quality_margin=-1.0)
     shoot = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), position_only,
                                 CP.common, TABLE, ROBOT)
     # puck coming back slowly into the hit region from beyond it; the mallet waits close by
@@ -188,6 +189,32 @@ def test_a_resting_puck_whose_run_up_is_long_is_met_later() -> None:
     assert np.linalg.norm(later.mallet_vel) == pytest.approx(full, rel=1e-9)  # at full speed
     # a puck in motion (above resting_speed) keeps the short window
     assert not patient.plan(belief([1.175, -0.36, 0.06, 0.0]), HOME, 0.0).valid
+
+
+def test_a_deep_puck_coming_closer_is_met_where_the_predicted_p_goal_is_near_its_best() -> None:
+    """With quality_margin >= 0 a new contact is the first whose predicted P(goal) (the
+    energy model's quality head) is within the margin of the window's best: a puck deep in
+    the hit region, coming toward us, is met closer (the aim noise is smaller there)."""
+    b = belief([1.30, 0.0, -0.3, 0.0])
+    base = replace(CP.shoot, reach_accel=0.0, posture_speed=False, quality_margin=-1.0)
+    first = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP), base, CP.common,
+                                TABLE, ROBOT)
+    picky = ShootContactPlanner(MODEL, SPEED, ShootingPlanner.from_params(SP),
+                                replace(base, quality_margin=0.02), CP.common, TABLE, ROBOT)
+    early, late = first.plan(b, HOME, 0.0), picky.plan(b, HOME, 0.0)
+    assert early.valid and late.valid, (early.reason, late.reason)
+    assert early.t_contact == pytest.approx(base.t_min, abs=CP.common.path_dt)
+    assert late.t_contact > early.t_contact + 0.1 and late.puck_pos[0] < early.puck_pos[0] - 0.03
+    path = _noise_free_path(b.mean, base.t_max)
+    inside = (path[:, 0] >= base.x_min) & (path[:, 0] <= base.x_max)
+    window = np.arange(len(path)) * CP.common.path_dt >= base.t_min - 1e-9
+    p_goal, _ = picky.shooter.model.quality(path[inside & window])
+    p_late, _ = picky.shooter.model.quality(np.r_[late.puck_pos, b.mean[2:]][None])
+    p_early, _ = picky.shooter.model.quality(np.r_[early.puck_pos, b.mean[2:]][None])
+    assert p_late[0] >= p_goal.max() - 0.02 - 0.01 and p_late[0] > p_early[0] + 0.02
+    # once chosen, the contact is kept (the committed time comes first)
+    again = picky.plan(belief([*(b.mean[:2] + 0.02 * b.mean[2:]), *b.mean[2:]], t=0.02), HOME, 0.02)
+    assert again.valid and again.t_contact == pytest.approx(late.t_contact, abs=1e-9)
 
 
 def test_shot_speed_is_what_the_present_arm_configuration_gives() -> None:

@@ -139,6 +139,12 @@ class ShootContactParams:
         doc="> t_max: latest contact for a puck slower than resting_speed (a resting puck has "
             "no hurry; its run-up may need more than t_max)")
     resting_speed: float = param(0.05, unit="m/s", lo=0.0, hi=1.0, doc="... see t_max_resting")
+    quality_margin: float = param(
+        -1.0, unit="-", lo=-1.0, hi=1.0,
+        doc=">= 0: a new contact (none committed) is the first whose predicted P(goal) of the "
+            "best shot (the energy model's quality head) is within this of the window's "
+            "best (a deep puck coming closer is shot closer, where the aim is better); "
+            "< 0: the first feasible contact")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.x_max <= self.x_min:
@@ -660,6 +666,10 @@ class ShootContactPlanner(_Base):
             if not np.any(window & inside):
                 return ContactPlan.invalid(self.mode, t, "puck not in the hit region within the window")
             return ContactPlan.invalid(self.mode, t, "puck unreachable within the window")
+        quality = getattr(self.shooter.model, "quality", None)
+        if p.quality_margin >= 0.0 and quality is not None and not is_committed[cand[0]]:
+            p_goal, _ = quality(s[cand])
+            cand = cand[int(np.argmax(p_goal >= p_goal.max() - p.quality_margin)):]
         i = tries = 0
         while i < cand.size and tries < 3:
             k = cand[i]
