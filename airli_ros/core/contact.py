@@ -9,9 +9,11 @@ from the model's mallet mode. A planner keeps its previous contact time while it
 at least ``commit_min`` ahead, so the contact does not recede tick after tick.
 
 * **Shoot**: the contact time is the first on the predicted path, within
-  ``[t_min, t_max]`` from now, at which the puck is inside the hit region and the
-  mallet can get there in time (with ``reach_accel``: also reach the contact state
-  time-optimally, else a later contact); the angle comes from :class:`ShootingPlanner`
+  ``[t_min, t_max]`` from now (``t_max_resting`` for a resting puck), at which the puck
+  is inside the hit region and the mallet can get there in time (with ``reach_accel``:
+  also reach the contact state time-optimally, else a later contact); with
+  ``quality_margin`` a new contact is moreover no earlier than the first whose predicted
+  P(goal) is within the margin of the window's best; the angle comes from :class:`ShootingPlanner`
   (energy model) and the mallet speed from the speed bound, scaled (``posture_speed``)
   by what the arm's present configuration gives against the map's striking posture;
   the run-up's acceleration is scaled by the same ratio.
