@@ -169,7 +169,10 @@ def running(ctx: Context, sim: AirHockeySim, **changes: Any) -> Iterator[tuple[B
     """A bridge (own topic prefix) and a probe, spinning in the background."""
     tag = f"t{os.getpid()}_{next(_count)}"
     name = f"sim_bridge_{tag}"
-    base = dict(diagnostics_period_s=0.1, log_period_s=0.0)
+    # no lockstep re-sends unless a test asks: the module's bridges share one sim and
+    # /clock, and a lingering one (the module-scoped lockstep bridge) would publish into
+    # the next test's stream
+    base = dict(diagnostics_period_s=0.1, log_period_s=0.0, lockstep_resend_s=0.0)
     params = dataclasses.replace(load_bridge_params(), **(base | changes))
     topics = _topics(tag)
     bridge = BridgeNode(params, sim=sim, topics=topics, context=ctx, node_name=name)
