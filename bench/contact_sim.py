@@ -53,7 +53,7 @@ runs K processes (each its own sim and agent; seed i goes to worker i mod K, so 
 is reproducible for a given K). Timing is wall time on a shared machine.
 
     .venv/bin/python bench/contact_sim.py [--quick] [--shots 500] [--defend 500]
-        [--prepare 500] [--seed 5000] [--workers 1] [--opponent task|parked|home|figure8]
+        [--prepare 500] [--seed 5000] [--workers 1] [--opponent task|parked|home|figure8|baseline]
 """
 
 from __future__ import annotations
@@ -75,6 +75,7 @@ import numpy as np  # noqa: E402
 
 from airli_ros.core.geometry import TableGeometry, load_table  # noqa: E402
 from airli_ros.core.modes import Mode  # noqa: E402
+from sim_bridge.tasks import OPPONENTS  # noqa: E402
 
 __all__ = [
     "Sample", "DetectionSettings", "is_contact", "ContactDetector", "Shot", "ContactOutcome",
@@ -755,7 +756,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--prepare", type=int, default=500, help="prepare episodes (default 500)")
     parser.add_argument("--seed", type=int, default=5000, help="first seed of each task (held out)")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    parser.add_argument("--opponent", choices=("task", "figure8", "parked", "home"), default="task",
+    # "external" is left out: nobody here would command the far robot
+    parser.add_argument("--opponent", choices=("task", *(o for o in OPPONENTS if o != "external")),
+                        default="task",
                         help="far robot in the hit episodes (default task: the hit task's own "
                              "figure eight); parked: held beside its goal, an empty goal, which "
                              "is what P(goal) predicts; home: standing in front of its goal")

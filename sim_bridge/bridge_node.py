@@ -437,15 +437,18 @@ class BridgeNode(Node):
         if js_due:
             latency = self.params.joint_state_latency_s
             for r in ROBOTS:
-                ro = obs.robots[r]
-                data = JointStateData(t=stamp, names=self.topics[r].joint_names,
-                                      q=ro.q, dq=ro.dq, tau=ro.tau)
+                data = self._joint_state(obs, r, stamp)
                 if latency > 0.0:
                     self._enqueue(obs.t + latency, self._js_pubs[r], joint_state_to_msg(data))
                 else:  # published right away: one reused message per robot
                     self._js_pubs[r].publish(joint_state_into(self._js_msgs[r], data))
         if mocap_due:
             self._sample_mocap(obs, stamp)
+
+    def _joint_state(self, obs: SimObservation, robot: str, stamp: float) -> JointStateData:
+        ro = obs.robots[robot]
+        return JointStateData(t=stamp, names=self.topics[robot].joint_names, q=ro.q, dq=ro.dq,
+                              tau=ro.tau)
 
     def _sample_mocap(self, obs: SimObservation, stamp: float) -> None:
         p = self.params
@@ -536,9 +539,7 @@ class BridgeNode(Node):
                 obs = self.sim.observe()
                 stamp = self._origin_s + obs.t
                 for r in ROBOTS:
-                    ro = obs.robots[r]
-                    self._js_pubs[r].publish(joint_state_to_msg(JointStateData(
-                        t=stamp, names=self.topics[r].joint_names, q=ro.q, dq=ro.dq, tau=ro.tau)))
+                    self._js_pubs[r].publish(joint_state_to_msg(self._joint_state(obs, r, stamp)))
                 self._publish_clock()
             except Exception as exc:  # noqa: BLE001
                 self._internal_error("lockstep_resend", exc)

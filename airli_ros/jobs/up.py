@@ -1037,15 +1037,10 @@ def compose_main(argv: Sequence[str]) -> int:
         0 when the spin ended cleanly (nodes that could not be built were reported on
         stdout with :data:`COMPOSE_FAILED`), 1 when no node could be built.
     """
-    import rclpy
     import yaml
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
-    from rclpy.task import Future
 
-    from airli_ros.nodes.common import quiet_interrupted_futures, spin_executor, stop_on_signals
+    from airli_ros.nodes.common import signal_stopped_rclpy, spin_nodes
 
     if len(argv) != 2 or argv[0] != "--compose-child":
         print("usage: python -m airli_ros.jobs.up --compose-child JSON", file=sys.stderr)
@@ -1074,37 +1069,22 @@ def compose_main(argv: Sequence[str]) -> int:
     for n, _ in factories:
         if n.namespace.strip("/"):
             ros_args += ["-r", f"{n.name}:__ns:={n.namespace}"]
-    nodes: list[Node] = []
     # as each node's own process does (airli_ros.nodes.common.run_node): Ctrl-C / SIGTERM
     # ends the spin after the running callback, and only then is the context shut down
-    quiet_interrupted_futures()
-    stop = Future()
-    restore = stop_on_signals(stop)
     try:
-        rclpy.init(args=["airli-compose", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-        for n, factory in factories:
-            try:
-                built = factory()
-            except Exception as exc:  # noqa: BLE001 -- report the node, run the others
-                fail(n.label, f"{type(exc).__name__}: {exc}")
-                continue
-            nodes += [built] if isinstance(built, Node) else list(built)
-        if not nodes:
-            return 1
-        if stop.done():  # stopped while the nodes were being built
-            return 0
-        executor = EventsExecutor()
-        for node in nodes:
-            executor.add_node(node)
-        spin_executor(executor, stop)
-    except (KeyboardInterrupt, ExternalShutdownException):  # a second Ctrl-C
-        pass
+        with signal_stopped_rclpy(["airli-compose", *ros_args]) as (stop, nodes):
+            for n, factory in factories:
+                try:
+                    built = factory()
+                except Exception as exc:  # noqa: BLE001 -- report the node, run the others
+                    fail(n.label, f"{type(exc).__name__}: {exc}")
+                    continue
+                nodes += [built] if isinstance(built, Node) else list(built)
+            if not nodes:
+                return 1
+            spin_nodes(nodes, stop)
     finally:
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
         os.unlink(params_file)
-        restore()
     return 0
 
 

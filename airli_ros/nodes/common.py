@@ -27,6 +27,7 @@ import time
 import traceback
 import typing
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -52,6 +53,8 @@ __all__ = [
     "add_node_arguments",
     "quiet_interrupted_futures",
     "stop_on_signals",
+    "signal_stopped_rclpy",
+    "spin_nodes",
     "QOS_SENSOR",
     "QOS_SENSOR_SUB",
     "QOS_COMMAND",
@@ -735,14 +738,51 @@ def stop_on_signals(stop: Future) -> Callable[[], None]:
     return restore
 
 
+@contextmanager
+def signal_stopped_rclpy(args: Sequence[str] | None) -> Iterator[tuple[Future, list[Node]]]:
+    """``rclpy.init`` without rclpy's signal handler, for a process that spins nodes.
+
+    SIGINT / SIGTERM complete the yielded future (:func:`stop_on_signals`), so the spin
+    stops after the callback that is running; on leaving, the nodes put in the yielded
+    list are destroyed, then the context is shut down (no callback publishes into a
+    context that is gone) and the old signal handlers come back. A second Ctrl-C
+    (KeyboardInterrupt) or an external shutdown ends the block quietly.
+
+    Args:
+        args: command line for ``rclpy.init`` (``--ros-args ...``); None: ``sys.argv``.
+    """
+    quiet_interrupted_futures()
+    stop = Future()
+    restore = stop_on_signals(stop)
+    nodes: list[Node] = []
+    try:
+        rclpy.init(args=list(args) if args is not None else None,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        yield stop, nodes
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+        restore()
+
+
+def spin_nodes(nodes: Sequence[Node], stop: Future) -> None:
+    """Spin ``nodes`` on one EventsExecutor until ``stop`` is done (see :func:`spin_executor`)."""
+    if stop.done():  # stopped while the nodes were being built
+        return
+    executor = EventsExecutor()
+    for n in nodes:
+        executor.add_node(n)
+    spin_executor(executor, stop)
+
+
 def run_node(
     node_factory: Callable[[], Node | Sequence[Node]], args: Sequence[str] | None = None
 ) -> int:
-    """Init rclpy, build the node(s), spin them with an EventsExecutor, stop on Ctrl-C.
-
-    rclpy's own signal handler is off: on SIGINT / SIGTERM the spin stops after the
-    callback that is running (:func:`stop_on_signals`), then the nodes are destroyed and
-    the context shut down, so no callback publishes into a context that is gone.
+    """Init rclpy, build the node(s), spin them with an EventsExecutor, stop on Ctrl-C
+    (:func:`signal_stopped_rclpy`).
 
     Args:
         node_factory: builds the node (or several nodes, to compose them in one
@@ -754,33 +794,15 @@ def run_node(
         Process exit status: 0 on a clean stop (Ctrl-C, SIGTERM, shutdown), 2 when
         the configuration was rejected.
     """
-    quiet_interrupted_futures()
-    stop = Future()
-    restore = stop_on_signals(stop)
-    nodes: list[Node] = []
-    try:
-        rclpy.init(args=list(args) if args is not None else None,
-                   signal_handler_options=SignalHandlerOptions.NO)
+    with signal_stopped_rclpy(args) as (stop, nodes):
         try:
             built = node_factory()
         except AirliError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        if stop.done():  # stopped while the node was being built
-            return 0
-        nodes = [built] if isinstance(built, Node) else list(built)
-        executor = EventsExecutor()
-        for n in nodes:
-            executor.add_node(n)
-        spin_executor(executor, stop)
-        return 0
-    except KeyboardInterrupt:  # a second Ctrl-C
-        return 0
-    finally:
-        for n in nodes:
-            n.destroy_node()
-        rclpy.try_shutdown()
-        restore()
+        nodes += [built] if isinstance(built, Node) else list(built)
+        spin_nodes(nodes, stop)
+    return 0
 
 
 def params_with(base: T, changes: Mapping[str, Any], where: str = "command line") -> T:
