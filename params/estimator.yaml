@@ -4,7 +4,12 @@ gate_probability: 0.999      # [-] chi-square (2 dof) probability of the Mahalan
 loss_timeout: 0.1            # [s] no valid sample for longer than this: re-initialise
 init_samples: 3              # [-] samples for the velocity initialisation (finite-difference fit)
 init_max_span: 0.06          # [s] initialisation samples older than this are dropped
-init_consistency: 0.002      # [m] RMS residual allowed for the initialisation fit
+init_consistency: 0.001      # [m] RMS residual allowed for the initialisation fit (0.002 let 3 samples straddling a
+                             #     rim or mallet contact through: post-contact velocity RMSE 4.9 -> 2.0 cm/s (rim),
+                             #     5.9 -> 2.4 (mallet) on held-out seed 2000; pure noise leaves about 0.3 mm)
+init_probation: 1            # [-] a sample gated this soon (samples) after an initialisation restarts it from that sample
+                             #     (its fit straddled a contact): held-out seed 500, rim 3.08 -> 2.12 cm/s; occlusion
+                             #     recovery worst 25 -> 42 ms (the restart costs 2 samples)
 teleport_samples: 3          # [-] consecutive gated, mutually consistent samples that re-initialise
 teleport_consistency: 0.002  # [m] RMS residual allowed for those samples' fit
 teleport_threshold: 0.05     # [m] such a re-init is a "teleport" beyond this distance from the belief, else "diverged"

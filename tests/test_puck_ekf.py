@@ -410,3 +410,59 @@ def test_time_going_back_forgets_the_last_contact(model: PhysicsPuckModel,
             ekf.update(t[k], x[k, :2] + rng.normal(0, SIGMA, 2))
     assert ekf.counters.resets_by_reason.get(ResetReason.TIME_RESET.value) == 1
     assert ekf.counters.inflated == 0 and ekf.counters.gated == 0
+
+
+def _valid_errors_across_a_bounce(model: PhysicsPuckModel, config: EstimatorConfig
+                                  ) -> tuple[np.ndarray, int]:
+    """Velocity errors [m/s] of every valid belief in the 0.1 s after filters started 2-12
+    ms before a side-rim bounce (their first fit may straddle it), 240 seeded starts; and
+    the ``bad_init`` restarts."""
+    t, x = _bounce_track(model, 0.0)
+    k_bounce = int(np.flatnonzero(np.diff(np.sign(x[:, 3])) != 0)[0])
+    errs, restarts = [], 0
+    for seed in range(40):
+        rng = np.random.default_rng(100 + seed)
+        for lead in (12, 10, 8, 6, 4, 2):
+            ekf = PuckEKF(config, model, TABLE)
+            ks = k_bounce - lead + np.round(np.arange(0.0, 0.1, MOCAP_EVERY) / DT_TRUE).astype(int)
+            for k in ks:
+                ekf.update(t[k], x[k, :2] + rng.normal(0, SIGMA, 2))
+                b = ekf.belief_at(t[k])
+                if b.valid:
+                    errs.append(float(np.linalg.norm(b.mean[2:] - x[k, 2:])))
+            restarts += ekf.counters.resets_by_reason.get(ResetReason.BAD_INIT.value, 0)
+    return np.array(errs), restarts
+
+
+def test_an_initialisation_across_a_bounce_is_restarted(model: PhysicsPuckModel,
+                                                        config: EstimatorConfig) -> None:
+    """A first fit through samples on both sides of a rim bounce gives a velocity up to
+    1 m/s off, valid until the gated samples re-initialise the filter. The committed
+    consistency tolerance rejects most such fits and the probation restarts the rest at
+    their first gated sample: valid beliefs more than 0.2 m/s off fall from about a fifth
+    (0.002 m, no probation) to under 5 %."""
+    assert config.init_probation >= 1 and config.init_consistency <= 0.001
+    errs, restarts = _valid_errors_across_a_bounce(model, config)
+    old, _ = _valid_errors_across_a_bounce(
+        model, dataclasses.replace(config, init_consistency=0.002, init_probation=0))
+    assert np.mean(errs > 0.2) < 0.05 and np.mean(old > 0.2) > 0.15
+    assert math.sqrt(np.mean(errs**2)) < 0.5 * math.sqrt(np.mean(old**2))
+    assert restarts >= 10
+
+
+def test_noise_alone_initialises_at_the_third_sample(model: PhysicsPuckModel,
+                                                     config: EstimatorConfig) -> None:
+    """The tighter consistency tolerance costs free slides nothing: 200 seeded starts at
+    0.2-3 m/s away from the rims all initialise at their third sample."""
+    rng = np.random.default_rng(31)
+    late = 0
+    for _ in range(200):
+        speed, ang = rng.uniform(0.2, 3.0), rng.uniform(0, 2 * np.pi)
+        s = np.array([CENTRE[0] + rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1),
+                      speed * math.cos(ang), speed * math.sin(ang)])
+        ekf = PuckEKF(config, model, TABLE)
+        for j in range(3):
+            a, b = model.free_transition(j * MOCAP_EVERY)
+            status = ekf.update(j * MOCAP_EVERY, (a @ s + b)[:2] + rng.normal(0, SIGMA, 2))
+        late += status != UpdateStatus.INITIALISED
+    assert late == 0

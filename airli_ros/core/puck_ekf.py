@@ -24,7 +24,11 @@ a jump (``teleport_samples`` gated samples in a row that fit one free slide: the
 was picked up and put down, or hit by something the model did not know about), after
 time went back, or on :meth:`PuckEKF.reset`. It restarts from the position samples: a
 least-squares fit of the free slide through the first ``init_samples`` samples gives
-the velocity; the belief is valid only from then on.
+the velocity; the belief is valid only from then on. A fit whose samples straddle a rim
+or mallet contact can pass the ``init_consistency`` check (the bend hides in three
+samples when it falls next to one of them); a sample gated within ``init_probation``
+samples of the initialisation shows it, and the initialisation restarts from that
+sample (reset reason ``bad_init``).
 
 Bad input never raises: :meth:`PuckEKF.update` returns an :class:`UpdateStatus` and
 counts rejections by reason. Covariances are kept symmetric positive definite.
@@ -84,7 +88,11 @@ class EstimatorConfig:
     loss_timeout: float = param(0.1, unit="s", lo=0.001, hi=10.0)
     init_samples: int = param(3, lo=2, hi=20)
     init_max_span: float = param(0.06, unit="s", lo=0.001, hi=1.0)
-    init_consistency: float = param(0.002, unit="m", lo=1e-6, hi=0.1)
+    init_consistency: float = param(0.001, unit="m", lo=1e-6, hi=0.1)
+    init_probation: int = param(
+        1, lo=0, hi=100,
+        doc="a sample gated within this many samples of an initialisation restarts it from "
+            "that sample (the fit straddled a contact); 0: gated as any other")
     teleport_samples: int = param(3, lo=2, hi=20)
     teleport_consistency: float = param(0.002, unit="m", lo=1e-6, hi=0.1)
     teleport_threshold: float = param(0.05, unit="m", lo=0.0, hi=5.0)
@@ -145,6 +153,7 @@ class ResetReason(Enum):
     LOSS = "loss"              # no valid sample for longer than loss_timeout
     TELEPORT = "teleport"      # consistent gated samples far from the belief
     DIVERGED = "diverged"      # consistent gated samples near the belief (unmodelled contact)
+    BAD_INIT = "bad_init"      # a sample gated right after the initialisation (its fit straddled a contact)
     TIME_RESET = "time_reset"  # stamps went back in time persistently
     EXTERNAL = "external"      # reset() called
 
@@ -227,6 +236,7 @@ class PuckEKF:
         self._init_buf: deque[tuple[float, np.ndarray]] = deque()
         self._gated_buf: deque[tuple[float, np.ndarray]] = deque()
         self._tracking = False
+        self._since_init = 0  # accepted samples since the last initialisation
         self._t_state = math.nan
         self._t_valid = math.nan
         self._mean = np.concatenate([self._centre, np.zeros(2)])
@@ -407,6 +417,7 @@ class PuckEKF:
         self._mean, self._cov = mean, cov
         self._t_state = self._t_valid = t
         self._tracking = True
+        self._since_init = 0
         self._mode = Mode.FREE
         self._init_buf.clear()
         self._gated_buf.clear()
@@ -453,6 +464,10 @@ class PuckEKF:
             beta = self._inflation(innov, cov[:2, :2], tau) if after_contact else None
             if beta is None:
                 self._counters.gated += 1
+                if self._since_init < self.config.init_probation:
+                    self._count_reset(ResetReason.BAD_INIT)
+                    self._start_init()
+                    return self._initialise_with(t, z)
                 return self._handle_gated(t, z, mean)
             self._counters.inflated += 1
             cov = cov + beta * (tau * tau * _QA + tau * _QB + _QC)
@@ -465,6 +480,7 @@ class PuckEKF:
         self._mode = res.mode
         self._gated_buf.clear()
         self._counters.updates += 1
+        self._since_init += 1
         return UpdateStatus.ACCEPTED
 
     def _inflation(self, innov: np.ndarray, p_pos: np.ndarray, tau: float) -> float | None:
