@@ -537,7 +537,7 @@ class BridgeNode(Node):
                 return
             try:
                 obs = self.sim.observe()
-                stamp = self._origin_s + obs.t
+                stamp = self.ros_time_s()
                 for r in ROBOTS:
                     self._js_pubs[r].publish(joint_state_to_msg(self._joint_state(obs, r, stamp)))
                 self._publish_clock()

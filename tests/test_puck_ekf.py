@@ -348,14 +348,18 @@ def _bounce_track(model: PhysicsPuckModel, tangential_error: float) -> tuple[np.
 
 
 def _velocity_errors_after_bounce(model: PhysicsPuckModel, config: EstimatorConfig,
-                                  x: np.ndarray, t: np.ndarray) -> tuple[PuckEKF, np.ndarray]:
-    rng = np.random.default_rng(21)
+                                  x: np.ndarray, t: np.ndarray, indices: np.ndarray | None = None,
+                                  rng: np.random.Generator | None = None
+                                  ) -> tuple[PuckEKF, np.ndarray]:
+    """One filter over the track's mocap samples (default: 120 Hz over 0.6 s, seed 21):
+    rows (time, velocity error, belief valid)."""
+    rng = np.random.default_rng(21) if rng is None else rng
     ekf = PuckEKF(config, model, TABLE)
     errs = []
-    for k in _mocap_indices(0.6):
+    for k in _mocap_indices(0.6) if indices is None else indices:
         ekf.update(t[k], x[k, :2] + rng.normal(0, SIGMA, 2))
         b = ekf.belief_at(t[k])
-        errs.append((t[k], float(np.linalg.norm(b.mean[2:] - x[k, 2:]))))
+        errs.append((t[k], float(np.linalg.norm(b.mean[2:] - x[k, 2:])), float(b.valid)))
     return ekf, np.array(errs)
 
 
@@ -423,15 +427,11 @@ def _valid_errors_across_a_bounce(model: PhysicsPuckModel, config: EstimatorConf
     for seed in range(40):
         rng = np.random.default_rng(100 + seed)
         for lead in (12, 10, 8, 6, 4, 2):
-            ekf = PuckEKF(config, model, TABLE)
             ks = k_bounce - lead + np.round(np.arange(0.0, 0.1, MOCAP_EVERY) / DT_TRUE).astype(int)
-            for k in ks:
-                ekf.update(t[k], x[k, :2] + rng.normal(0, SIGMA, 2))
-                b = ekf.belief_at(t[k])
-                if b.valid:
-                    errs.append(float(np.linalg.norm(b.mean[2:] - x[k, 2:])))
+            ekf, rows = _velocity_errors_after_bounce(model, config, x, t, ks, rng)
+            errs.append(rows[rows[:, 2] > 0.5, 1])
             restarts += ekf.counters.resets_by_reason.get(ResetReason.BAD_INIT.value, 0)
-    return np.array(errs), restarts
+    return np.concatenate(errs), restarts
 
 
 def test_an_initialisation_across_a_bounce_is_restarted(model: PhysicsPuckModel,

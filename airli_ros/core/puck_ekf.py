@@ -299,8 +299,7 @@ class PuckEKF:
         An external reset (a new episode, whose clock may start again from 0) also forgets
         the last sample's stamp, so the first samples are not held back as out of order.
         """
-        self._count_reset(reason)
-        self._start_init()
+        self._restart(reason)
         if reason == ResetReason.EXTERNAL:
             self._t_sample = None
             self._out_of_order_run = 0
@@ -345,8 +344,7 @@ class PuckEKF:
                 self._out_of_order_run += 1
                 if self._out_of_order_run < self.config.time_reset_samples:
                     return self._reject(UpdateStatus.REJECTED_OUT_OF_ORDER)
-                self._count_reset(ResetReason.TIME_RESET)
-                self._start_init()
+                self._restart(ResetReason.TIME_RESET)
         self._out_of_order_run = 0
         if np.any(np.abs(z - self._centre) > self._box):
             return self._reject(UpdateStatus.REJECTED_OUT_OF_TABLE)
@@ -355,8 +353,7 @@ class PuckEKF:
             mallet = None
         self._t_sample = t
         if self._tracking and t - self._t_valid > self.config.loss_timeout:
-            self._count_reset(ResetReason.LOSS)
-            self._start_init()
+            self._restart(ResetReason.LOSS)
         if not self._tracking:
             return self._initialise_with(t, z)
         return self._track(t, z, mallet)
@@ -372,7 +369,9 @@ class PuckEKF:
         c.resets += 1
         c.resets_by_reason[reason.value] = c.resets_by_reason.get(reason.value, 0) + 1
 
-    def _start_init(self) -> None:
+    def _restart(self, reason: ResetReason) -> None:
+        """Count a reset for ``reason`` and drop the belief: the next samples re-initialise it."""
+        self._count_reset(reason)
         self._tracking = False
         self._t_contact = -math.inf
         self._init_buf.clear()
@@ -449,8 +448,7 @@ class PuckEKF:
         if q_a > 0.0 and dt > 0.0:
             cov = cov + q_a * (dt**3 / 3.0 * _QA + dt**2 / 2.0 * _QB + dt * _QC)
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
-            self._count_reset(ResetReason.DIVERGED)
-            self._start_init()
+            self._restart(ResetReason.DIVERGED)
             return self._initialise_with(t, z)
         cov = _sym_pd(cov, self.config.cov_floor)
         if res.mode != Mode.FREE:
@@ -465,8 +463,7 @@ class PuckEKF:
             if beta is None:
                 self._counters.gated += 1
                 if self._since_init < self.config.init_probation:
-                    self._count_reset(ResetReason.BAD_INIT)
-                    self._start_init()
+                    self._restart(ResetReason.BAD_INIT)
                     return self._initialise_with(t, z)
                 return self._handle_gated(t, z, mean)
             self._counters.inflated += 1
