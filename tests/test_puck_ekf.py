@@ -466,3 +466,31 @@ def test_noise_alone_initialises_at_the_third_sample(model: PhysicsPuckModel,
             status = ekf.update(j * MOCAP_EVERY, (a @ s + b)[:2] + rng.normal(0, SIGMA, 2))
         late += status != UpdateStatus.INITIALISED
     assert late == 0
+
+
+def test_an_outlier_right_after_an_initialisation_restarts_it_safely(
+        model: PhysicsPuckModel, config: EstimatorConfig) -> None:
+    """A 10 cm outlier as the first sample after an initialisation is taken for a fit that
+    straddled a contact: the initialisation restarts (reset reason bad_init, belief
+    invalid but finite), the outlier drops out of the new fit, and three good samples
+    later the estimate is valid and right again."""
+    rng = np.random.default_rng(41)
+    v = np.array([1.2, -0.5])
+    p0 = np.array([CENTRE[0], 0.0])
+    ekf = PuckEKF(config, model, TABLE)
+
+    def truth(k: int) -> np.ndarray:
+        a, b = model.free_transition(k * MOCAP_EVERY)
+        return a @ np.r_[p0, v] + b
+
+    statuses = [ekf.update(k * MOCAP_EVERY, truth(k)[:2] + rng.normal(0, SIGMA, 2)) for k in range(3)]
+    assert statuses[-1] == UpdateStatus.INITIALISED
+    status = ekf.update(3 * MOCAP_EVERY, truth(3)[:2] + np.array([0.1, 0.0]))
+    assert status == UpdateStatus.INITIALISING
+    assert ekf.counters.resets_by_reason == {ResetReason.BAD_INIT.value: 1}
+    b = ekf.belief_at(3 * MOCAP_EVERY)
+    assert not b.valid and np.all(np.isfinite(b.mean)) and np.all(np.isfinite(b.cov))
+    statuses = [ekf.update(k * MOCAP_EVERY, truth(k)[:2] + rng.normal(0, SIGMA, 2)) for k in range(4, 7)]
+    assert statuses[-1] == UpdateStatus.INITIALISED
+    b = ekf.belief_at(6 * MOCAP_EVERY)
+    assert b.valid and np.linalg.norm(b.mean[2:] - truth(6)[2:]) < 0.1
