@@ -86,33 +86,37 @@ nodes:
     module: airli_ros.nodes.puck_estimator
     namespace: "/{robot}"
     profiles:
-      sim: &robot_params
+      # clock_mode (the bridge's): with lockstep the nodes tick on each /clock sample
+      # (airli_ros/nodes/common.py: create_control_timer); the real profile runs on wall time
+      sim: &sim_params
+        params: {topics_file: "{topics_file}", robot: "{robot}", clock_mode: "{clock_mode}"}
+      real: &robot_params
         params: {topics_file: "{topics_file}", robot: "{robot}"}
-      real: *robot_params
   mode_selector:
     module: airli_ros.nodes.mode_selector
     namespace: "/{robot}"
     profiles:
-      sim: *robot_params
+      sim: *sim_params
       real: *robot_params
   contact_planner:
     module: airli_ros.nodes.contact_planner
     namespace: "/{robot}"
     profiles:
-      sim: *robot_params
+      sim: *sim_params
       real: *robot_params
   mallet_mpc:
     module: airli_ros.nodes.mallet_mpc
     namespace: "/{robot}"
     profiles:
-      sim: *robot_params
+      sim: *sim_params
       real: *robot_params
   joint_qp:
     module: airli_ros.nodes.joint_qp
     namespace: "/{robot}"
     profiles:
       sim:
-        params: {topics_file: "{topics_file}", robot: "{robot}", start_paused: "{start_paused}"}
+        params: {topics_file: "{topics_file}", robot: "{robot}", start_paused: "{start_paused}",
+                 clock_mode: "{clock_mode}"}
       real:
         params: {topics_file: "{topics_file}", robot: "{robot}", start_paused: "{start_paused}",
                  robot_limits_file: "{limits_file}"}

@@ -99,7 +99,8 @@ class Loop:
         self.ticks: list[QpTick] = []
         self.node = JointQpNode(params, topics=self.topics, context=self.ctx, node_name=f"qp_{tag}",
                                 on_tick=self.ticks.append, parameter_overrides=[
-                                    Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+                                    Parameter("use_sim_time", Parameter.Type.BOOL, True),
+                                    Parameter("clock_mode", value="lockstep")])
         self.probe = rclpy.create_node(f"probe_{tag}", context=self.ctx)
         p = self.probe
         self.clock_pub = p.create_publisher(Clock, "/clock", QOS_CLOCK)

@@ -135,7 +135,8 @@ def run() -> Iterator[Run]:
         mallet_reference=f"/{tag}/reference", mallet_trajectory=f"/{tag}/trajectory")
     ticks: list[MpcTick] = []
     node = MalletMpcNode(NODE_PARAMS, topics=topics, context=ctx, on_tick=ticks.append,
-                         parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+                         parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True),
+                                              Parameter("clock_mode", value="lockstep")])
     probe = rclpy.create_node("mpcn_probe", context=ctx)
     clock_pub = probe.create_publisher(Clock, "/clock", QOS_CLOCK)
     js_pub = probe.create_publisher(JointState, topics.joint_states, QOS_SENSOR)

@@ -81,7 +81,8 @@ def run() -> Iterator[Run]:
     topics = dataclasses.replace(load_topics(), puck_state="/msn_test/puck/state",
                                  mode="/msn_test/mode")
     node = ModeSelectorNode(topics=topics, context=ctx, parameter_overrides=[
-        Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        Parameter("use_sim_time", Parameter.Type.BOOL, True),
+        Parameter("clock_mode", value="lockstep")])
     probe = rclpy.create_node("msn_probe", context=ctx)
     clock_pub = probe.create_publisher(Clock, "/clock", QOS_CLOCK)
     puck_pub = probe.create_publisher(PuckState, topics.puck_state, QOS_STATE)

@@ -50,11 +50,13 @@ def test_sim_profile_resolves_the_design_node_set() -> None:
     for n in ours:
         assert n.use_sim_time and n.namespace == "/iiwa_1" and n.fq_name == f"/iiwa_1/{n.name}"
         assert dict(n.params)["topics_file"] == "topics_sim"
+        assert dict(n.params)["clock_mode"] == "lockstep"  # the bridge's: the nodes tick on /clock
     cmd = child_command(ours[1])
     tail = cmd[cmd.index("--ros-args"):]
     assert cmd[3] == "airli_ros.nodes.mode_selector"
     assert tail == ["--ros-args", "-r", "__ns:=/iiwa_1", "-p", "use_sim_time:=true",
-                    "-p", "topics_file:=topics_sim", "-p", "robot:=iiwa_1"]
+                    "-p", "topics_file:=topics_sim", "-p", "robot:=iiwa_1",
+                    "-p", "clock_mode:=lockstep"]
 
 
 def test_real_profile_has_no_bridge_and_starts_paused() -> None:
@@ -63,6 +65,7 @@ def test_real_profile_has_no_bridge_and_starts_paused() -> None:
     nodes = {n.name: n for n in resolve_nodes(load_graph(), "real", values)}
     assert "sim_bridge" not in nodes and len(nodes) == 5
     assert not any(n.use_sim_time for n in nodes.values())
+    assert not any("clock_mode" in dict(n.params) for n in nodes.values())  # wall time
     qp = dict(nodes["joint_qp"].params)
     assert qp["start_paused"] == "true" and qp["robot_limits_file"] == "/x/limits.yaml"
     assert qp["topics_file"] == "topics_real"

@@ -163,7 +163,8 @@ class LockstepExecutor:
 
     A batch visits the nodes in the order they were added; for each node, first every
     subscription that holds messages (creation order), taking all of them in arrival
-    order, then every timer on the ROS clock that is due (creation order). A node's
+    order, then every timer on the ROS clock that is due (creation order; the nodes'
+    :class:`~airli_ros.nodes.common.SimTimeTimer` control timers last). A node's
     tick thus sees everything published before it, as the in-process agent does: the
     period's last joint state and mocap sample (the bridge publishes a whole period's
     samples, then /clock), and the outputs the upstream nodes (added before it)
@@ -200,7 +201,11 @@ class LockstepExecutor:
 
     def add_node(self, node: Any) -> None:
         """Add a node; nodes run in the order they were added."""
+        from airli_ros.nodes.common import sim_time_timers
+
         self._nodes.append(node)
+        for sim_timer in sim_time_timers(node):  # run here, after the node's inputs
+            sim_timer.deferred = True
         probe = _probe_for(node)
         if probe is not None:
             self._probes.append((node.get_fully_qualified_name(), probe))
@@ -220,6 +225,8 @@ class LockstepExecutor:
                 time.sleep(_PROBE_POLL_S)
 
     def _run_timers(self, node: Any) -> int:
+        from airli_ros.nodes.common import sim_time_timers
+
         count = 0
         for timer in list(node.timers):
             if not _ros_time_timer(timer) or timer.is_canceled():
@@ -231,6 +238,11 @@ class LockstepExecutor:
             timer.callback()
             count += 1
             self._wait_probes()
+        for sim_timer in sim_time_timers(node):  # the nodes' control timers under sim time
+            if sim_timer.take_pending():
+                sim_timer.callback()
+                count += 1
+                self._wait_probes()
         return count
 
     def _run_subscriptions(self, node: Any) -> int:
@@ -303,7 +315,8 @@ def _probe_for(node: Any) -> Callable[[], bool] | None:
 class _PredictionProbe:
     """Busy while the puck estimator's prediction worker has a tick's job in hand.
 
-    Every call of the estimator's ROS-time timer (the prediction tick) ends, on the
+    Every call of the estimator's ROS-time timer (the prediction tick; a
+    :class:`~airli_ros.nodes.common.SimTimeTimer` under sim time) ends, on the
     executor or on the worker, in exactly one of: a prediction published, an overrun
     (job replaced), a tick skipped with nobody subscribed, an internal error of the
     prediction; the node counts each. The
@@ -314,9 +327,10 @@ class _PredictionProbe:
         self._node = node
         self._ticks = 0
         self._settled = 0  # ticks known to be finished
-        for timer in node.timers:
-            if _ros_time_timer(timer):
-                timer.callback = self._counted(timer.callback)
+        from airli_ros.nodes.common import sim_time_timers
+
+        for timer in [*(t for t in node.timers if _ros_time_timer(t)), *sim_time_timers(node)]:
+            timer.callback = self._counted(timer.callback)
 
     def _counted(self, inner: Callable[[], Any]) -> Callable[[], Any]:
         def tick() -> Any:

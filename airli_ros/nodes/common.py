@@ -7,6 +7,13 @@ so :func:`spin_executor` spins in slices of :data:`SPIN_SLICE_S`; use it (or
 :func:`run_node` / :class:`BackgroundSpinner`) instead of ``executor.spin()``.
 Avoid ``async def`` callbacks with the EventsExecutor.
 
+Control timers: under ``use_sim_time`` the EventsExecutor's ROS-time timers now and
+then miss a ``/clock`` sample (the node's clock reads the tick's time, the timer does
+not fire, and a re-sent sample does not wake it). With ``clock_mode:=lockstep`` (one
+``/clock`` sample per period) :func:`create_control_timer` keeps the schedule itself,
+on the clock's jump callback (each sample, once it has set the time), and runs the
+node's periodic work from a steady-time relay.
+
 QoS: streams from sensors are published reliable and subscribed best effort,
 which matches any publisher (real drivers included) and keeps the newest
 samples; commands and internal streams are reliable both ways; the game status
@@ -36,7 +43,8 @@ import rclpy
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpHandle, JumpThreshold
+from rclpy.duration import Duration as RclDuration
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
@@ -46,7 +54,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from airli_ros.core.errors import AirliError
+from airli_ros.core.errors import AirliError, ConfigError
 from airli_ros.core.params import from_mapping
 
 __all__ = [
@@ -196,6 +204,138 @@ def steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
+RELAY_DELAY_S = 5e-5
+"""[s] steady time from a :class:`SimTimeTimer` becoming due to its callback."""
+
+
+class SimTimeTimer:
+    """A periodic callback on a node's ROS clock while that clock runs on ``/clock``.
+
+    The clock calls :meth:`_on_jump` right after each ``/clock`` sample has set its
+    time (inside the time source's subscription callback); when the time has reached
+    the next call time the timer becomes pending and starts a one-shot steady-time
+    relay timer (:data:`RELAY_DELAY_S`), whose callback runs ``callback``. So the tick
+    runs after the ``/clock`` callback, as an rclpy timer's would, and messages sent
+    just before the ``/clock`` are in (the EventsExecutor serves no guard conditions,
+    and its steady-time timers do not miss). With :attr:`deferred` set nothing is
+    started: an executor that runs pending timers itself (:meth:`take_pending`; the
+    replay's :class:`airli_ros.jobs.replay.LockstepExecutor`, after a node's
+    subscriptions) does. The schedule: calls due on the grid of periods from creation,
+    each at the first sample at or after its due time, at most one per period (missed
+    ones skipped), and after a jump back past the last call one period from the new
+    time. Quacks like an rclpy Timer where :class:`CallbackMeter` looks (``callback``,
+    ``timer_period_ns``; the relay is not timed).
+    """
+
+    def __init__(self, node: Node, period_s: float, callback: Callable[[], Any]) -> None:
+        if not period_s > 0.0:
+            raise AirliError(f"a timer period must be > 0 s, got {period_s}")
+        self.callback = callback
+        self.timer_period_ns = int(round(period_s * _NS_PER_S))
+        self._clock = node.get_clock()
+        self._last_ns = self._clock.now().nanoseconds
+        self._next_ns = self._last_ns + self.timer_period_ns
+        self._pending = False
+        self._cancelled = False
+        self.deferred = False
+        self._lock = threading.Lock()
+        self.relay = node.create_timer(RELAY_DELAY_S, self._on_relay, clock=steady_clock(),
+                                       autostart=False)
+        # JumpHandle itself, not Clock.create_jump_callback: its wrapper builds a TimeJump
+        # and a Duration per sample (18 us against 3 us a /clock sample, at 1 kHz)
+        self._handle = JumpHandle(
+            clock=self._clock, pre_callback=None, post_callback=self._on_jump,
+            threshold=JumpThreshold(min_forward=RclDuration(nanoseconds=1),
+                                    min_backward=RclDuration(nanoseconds=-1),
+                                    on_clock_change=False))
+        node.__dict__.setdefault("_airli_sim_timers", []).append(self)
+
+    @property
+    def next_call_ns(self) -> int:
+        """[ns] ROS time at which the timer becomes pending next."""
+        return self._next_ns
+
+    def cancel(self) -> None:
+        """Stop firing (the jump callback is unregistered, a pending call dropped)."""
+        with self._lock:
+            if self._cancelled:
+                return
+            self._cancelled = True
+            self._pending = False
+        self._handle.unregister()
+        self.relay.cancel()
+
+    def take_pending(self) -> bool:
+        """Whether a call is pending, clearing it (the caller then runs ``callback``)."""
+        with self._lock:
+            pending, self._pending = self._pending, False
+        return pending
+
+    def _on_jump(self, jump: Mapping[str, Any]) -> None:
+        clock = self._clock.handle
+        with clock:
+            now = clock.get_now().nanoseconds
+        period = self.timer_period_ns
+        with self._lock:
+            if self._cancelled:
+                return
+            if now < self._last_ns:  # back past the last call: one period from here
+                self._last_ns, self._next_ns = now, now + period
+                return
+            if now < self._next_ns:
+                return
+            self._last_ns = now
+            self._next_ns += ((now - self._next_ns) // period + 1) * period  # first after now
+            self._pending = True
+            if self.deferred:
+                return
+        self.relay.reset()
+
+    def _on_relay(self) -> None:
+        self.relay.cancel()
+        if self.take_pending():
+            self.callback()
+
+
+CLOCK_MODE_PARAM = "clock_mode"
+CLOCK_MODES = ("realtime", "lockstep", "fast")
+
+
+def create_control_timer(node: Node, period_s: float,
+                         callback: Callable[[], Any]) -> SimTimeTimer | Any:
+    """The node's periodic tick on its clock.
+
+    The ROS parameter ``clock_mode`` (declared here; the sim bridge's mode, which
+    ``airli up`` passes on) says how ``/clock`` advances: with ``lockstep`` (one sample
+    per period, the next only after the graph's command) a :class:`SimTimeTimer` ticks
+    on the samples; otherwise an rclpy timer on the node's clock, which at a 250 Hz-1 kHz
+    clock keeps the nodes' ticks spread over the period (on this 2-core machine the
+    realtime graph's tick compute p50 was 7.5 ms that way against 11.4 ms with every
+    node ticking on the same sample).
+
+    Raises:
+        ConfigError: an unknown ``clock_mode``, or ``lockstep`` without ``use_sim_time``.
+    """
+    if not node.has_parameter(CLOCK_MODE_PARAM):
+        node.declare_parameter(CLOCK_MODE_PARAM, "realtime", ParameterDescriptor(
+            description="how /clock advances under use_sim_time (the sim bridge's clock mode: "
+                        "realtime | lockstep | fast); lockstep: tick on each /clock sample"))
+    mode = str(node.get_parameter(CLOCK_MODE_PARAM).value)
+    if mode not in CLOCK_MODES:
+        raise ConfigError(f"{CLOCK_MODE_PARAM}:={mode!r} is not one of {', '.join(CLOCK_MODES)}")
+    if mode != "lockstep":
+        return node.create_timer(period_s, callback)
+    if not node.get_clock().ros_time_is_active:
+        raise ConfigError(f"{CLOCK_MODE_PARAM}:=lockstep needs use_sim_time:=true (the ticks "
+                          "follow the /clock samples)")
+    return SimTimeTimer(node, period_s, callback)
+
+
+def sim_time_timers(node: Node) -> list[SimTimeTimer]:
+    """The node's :class:`SimTimeTimer` objects (for :class:`CallbackMeter`)."""
+    return list(node.__dict__.get("_airli_sim_timers", ()))
+
+
 # ---------------------------------------------------------------------- diagnostics
 class Diagnostics:
     """Counters and values of one node, published as diagnostic_msgs/DiagnosticArray.
@@ -327,6 +467,8 @@ class CallbackMeter:
     (``sub:TOPIC`` or ``timer:PERIODms``): ``calls``, ``p50_ms``, ``p99_ms``,
     ``max_ms`` over the window, and ``bins_us``: ``BIN:US`` pairs (bin index, summed
     microseconds of the calls begun in it) of the bins closed since the last publish.
+    The node's :class:`SimTimeTimer` callbacks are timer kinds too (their relay timers
+    are not timed).
     The bins summed over kinds and nodes give the compute of the graph per agent
     period (``bench/pipeline.py``). Callbacks are timed on the executor thread; work a
     node hands to its own threads is not seen.
@@ -395,8 +537,10 @@ class CallbackMeter:
         for sub in list(self._node.subscriptions):
             if id(sub) not in self._exclude:
                 sub.callback = self._timed(unique(f"sub:{sub.topic_name}"), sub.callback)
-        for timer in list(self._node.timers):
-            if id(timer) not in self._exclude:
+        sim_timers = sim_time_timers(self._node)
+        relays = {id(t.relay) for t in sim_timers}
+        for timer in [*self._node.timers, *sim_timers]:
+            if id(timer) not in self._exclude and id(timer) not in relays:
                 period_ms = timer.timer_period_ns / 1e6
                 timer.callback = self._timed(unique(f"timer:{period_ms:g}ms"), timer.callback)
 

@@ -55,6 +55,7 @@ from airli_ros.nodes.common import (
     QOS_STATE,
     Diagnostics,
     RateLimitedLog,
+    create_control_timer,
     declare_params,
     now_s,
     node_main,
@@ -155,7 +156,7 @@ class ContactPlannerNode(Node):
             self._diag.increment("opponent_samples", 0)
             self.create_subscription(PoseStamped, self.topics.opponent_mallet_pose,
                                      self._on_opponent, QOS_SENSOR_SUB)
-        self._timer = self.create_timer(1.0 / p.rate_hz, self._on_tick)
+        self._timer = create_control_timer(self, 1.0 / p.rate_hz, self._on_tick)
         aim = (f"; shots aim past the opponent ({self.topics.opponent_mallet_pose})"
                if self.uses_opponent else "")
         self.get_logger().info(

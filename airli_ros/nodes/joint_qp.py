@@ -94,6 +94,7 @@ from airli_ros.nodes.common import (
     QOS_STATE,
     Diagnostics,
     RateLimitedLog,
+    create_control_timer,
     declare_params,
     now_s,
     node_main,
@@ -351,7 +352,7 @@ class JointQpNode(Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self._timer = self.create_timer(1.0 / p.rate_hz, self._on_tick)
+        self._timer = create_control_timer(self, 1.0 / p.rate_hz, self._on_tick)
         self._wait_timer = self.create_timer(0.5 * p.reference_sync_wall_s, self._on_wait_timer,
                                              clock=steady_clock())
         self.get_logger().info(

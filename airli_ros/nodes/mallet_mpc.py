@@ -73,6 +73,7 @@ from airli_ros.nodes.common import (
     QOS_STATE,
     Diagnostics,
     RateLimitedLog,
+    create_control_timer,
     declare_params,
     now_s,
     node_main,
@@ -265,7 +266,7 @@ class MalletMpcNode(Node):
                                  QOS_SENSOR_SUB)
         self.create_subscription(ContactPlan, self.topics.contact_plan, self._on_plan, QOS_STATE)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self._timer = self.create_timer(self._period, self._on_tick)
+        self._timer = create_control_timer(self, self._period, self._on_tick)
         self.get_logger().info(
             f"mallet MPC up: {self.topics.contact_plan} + {self.topics.joint_states} -> "
             f"{self.topics.mallet_reference} at {p.rate_hz:g} Hz "

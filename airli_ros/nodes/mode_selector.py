@@ -60,6 +60,7 @@ from airli_ros.nodes.common import (
     QOS_STATE,
     Diagnostics,
     RateLimitedLog,
+    create_control_timer,
     declare_params,
     now_s,
     node_main,
@@ -195,7 +196,7 @@ class ModeSelectorNode(Node):
             self._diag.increment(key, 0)
         self._pub = self.create_publisher(Mode, self.topics.mode, QOS_STATE)
         self.create_subscription(PuckState, self.topics.puck_state, self._on_puck, QOS_STATE)
-        self._timer = self.create_timer(1.0 / p.rate_hz, self._on_tick)
+        self._timer = create_control_timer(self, 1.0 / p.rate_hz, self._on_tick)
         self.get_logger().info(
             f"mode selector up: {self.topics.puck_state} -> {self.topics.mode} at {p.rate_hz:g} Hz "
             f"({'sim' if self.get_parameter('use_sim_time').value else 'wall'} time), "

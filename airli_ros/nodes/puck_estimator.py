@@ -87,6 +87,7 @@ from airli_ros.nodes.common import (
     QOS_STATE,
     Diagnostics,
     RateLimitedLog,
+    create_control_timer,
     declare_params,
     now_s,
     node_main,
@@ -418,7 +419,8 @@ class PuckEstimatorNode(Node):
             self._worker = threading.Thread(target=self._prediction_worker, daemon=True,
                                             name="puck-prediction")
             self._worker.start()
-            self.create_timer(1.0 / p.prediction_rate_hz, self._on_prediction_tick)
+            self._timer = create_control_timer(self, 1.0 / p.prediction_rate_hz,
+                                               self._on_prediction_tick)
         clock = "sim" if self.get_parameter("use_sim_time").value else "wall"
         self.get_logger().info(
             f"puck estimator up: {source} -> {t.puck_state}, {t.puck_prediction} at "
