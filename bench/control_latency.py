@@ -4,9 +4,10 @@ Latency: random contact targets, each planned over a strike the way the loop run
 (the mallet follows the plan, so every tick has a shifted previous best); MPC time
 per tick (>= 500 candidates), QP build and proxsuite solve time per tick.
 
-Closed loop without dynamics: the QP's command is taken as reached exactly
-(q <- q_cmd, dq <- dq_cmd every 20 ms) while it tracks the MPC plan to a contact
-target; position, timing and velocity errors at the contact time are reported.
+Closed loop without dynamics: the QP's command is taken as reached exactly when it
+is due (the command of the tick at t is for t + lead + dt, so the arm is at it two
+ticks later) while it tracks the MPC plan to a contact target; position, timing and
+velocity errors at the contact time are reported.
 The dynamic closed loop in the MuJoCo sim is ``bench/strike.py``.
 
     .venv/bin/python bench/control_latency.py [--quick]
@@ -67,12 +68,16 @@ def closed_loop(
     ctl = JointQpController(qp_cfg, kin)
     mpc.reset()
     q, dq = q0.copy(), np.zeros(7)
+    due: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # commands by due tick
     t = 0.0
+    k = 0
     ts, ps, vs = [], [], []
     violations = 0
     n_candidates = []
     feasible = False
+    ahead = round((qp_cfg.lead + qp_cfg.dt) / qp_cfg.dt)  # ticks from a command to its due time
     while t < contact.t + 0.1:
+        q, dq = due.pop(k, (q, dq))
         J = kin.ee_jacobian(q)
         p, v = kin.ee_position(q)[:2], (J @ dq)[:2]
         ts.append(t)
@@ -88,7 +93,7 @@ def closed_loop(
         if t < FEASIBLE_WITHIN - 1e-9:
             feasible = feasible or res.feasible
         # the QP on its own: build, then solve on a warm solver kept across ticks
-        q_s, dq_s = ctl._start_state(q, dq, t)
+        q_s, dq_s = ctl._start_state(q, dq, t + qp_cfg.lead)
         c = time.perf_counter()
         prob = build_qp(q_s, dq_s, res.reference, kin, qp_cfg)
         timings["build"].append(time.perf_counter() - c)
@@ -101,8 +106,8 @@ def closed_loop(
         qp_t0 = time.perf_counter()
         out = ctl.step(q, dq, res.reference, t)
         timings["step"].append(time.perf_counter() - qp_t0)
-        q, dq = out.q_cmd, out.dq_cmd
-        arm = kin.forward(q)
+        due[k + ahead] = (out.q_cmd, out.dq_cmd)
+        arm = kin.forward(out.q_cmd)
         violations += int(
             abs(arm.ee_pos[2] - robot.ee_z_base) > robot.ee_z_tol
             or arm.ee_pos[0] < robot.ee_x_min_base
@@ -110,7 +115,8 @@ def closed_loop(
             or min(arm.wrist_pos[2], arm.elbow_pos[2]) < robot.link_z_min_base
             or out.status is JointQpStatus.BRAKE_SOLVER_FAILED
         )
-        t = round(t + qp_cfg.dt, 9)
+        k += 1
+        t = round(k * qp_cfg.dt, 9)
     ts_a, ps_a, vs_a = np.array(ts), np.array(ps), np.array(vs)
     p_at = np.array([np.interp(contact.t, ts_a, ps_a[:, k]) for k in range(2)])
     v_at = np.array([np.interp(contact.t, ts_a, vs_a[:, k]) for k in range(2)])
