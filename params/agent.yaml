@@ -17,3 +17,6 @@ defend_for_shoot_vx: 0.05 # [m/s] ... faster than this (puck vx < -this, base fr
 opponent_ignored_in: [hit]  # tasks whose far robot the shot planner ignores (contact.yaml opponent): against the hit
                           #   task's figure eight aiming past it loses shots (hit 0.85 -> 0.74 on 2000-2099), against
                           #   the baseline agent in a match it wins them (3-minute matches 7/10 -> 10/10 won)
+pull_in: [hit]            # tasks in which SHOOT first pulls a deep puck toward the hit-region centre (contact.yaml
+                          #   pull): hit 258 -> 263 of 300 on seeds 1000-1299, 267 -> 269 on 2000-2299; in matches
+                          #   against the baseline agent 41:4 with 8 EE-violation steps against 49:4 and none

@@ -117,6 +117,22 @@ prepare:
   stage_speed: 0.8          # [m/s] walking around: mean mallet speed
   path_dt: 0.04             # [s] puck path prediction step of this planner
 
+pull:                       # SHOOT: a deep puck that stays deep is first pushed toward the hit-region centre
+                            #   (the prepare planner with the boxes below); deep, the speed map gives 0.9-1.1 m/s
+                            #   (1.7 at x 0.8): hit starts at base x >= 1.2 that move little in x fail 1 in 2
+  enabled: true
+  x_min: 1.18               # [m] puck x above this ...
+  vx_min: -0.1              # [m/s] ... with vx above this (not coming our way on its own) ...
+  speed_max: 0.5            # [m/s] ... and slower than this ...
+  y_abs_max: 0.3            # [m] ... with |y| up to this is pulled (nearer a side rim the mallet cannot walk
+                            #     round the puck without touching it)
+  hysteresis: 0.05          # [m or m/s] added to the three conditions while a pull is on
+  target_x: 1.0             # [m] where the pulled puck should come to rest ...
+  target_y: 0.0             # [m]
+  aim_x_min: 0.88           # [m] ... aimed into this box (a puck resting in it is left alone: shot)
+  aim_x_max: 1.12           # [m]
+  aim_y_abs_max: 0.25       # [m]
+
 opponent:                   # the opponent's mallet (mocap OpponentMallet): shots aim past it
   enabled: true             # shots aim past the opponent; not in the tasks of agent.yaml opponent_ignored_in
   velocity_window: 0.12     # [s] recent samples fitted by a straight line (position, velocity)

@@ -156,3 +156,23 @@ def test_the_opponents_mallet_reaches_the_shot_planner_except_in_the_hit_task(
     if fed:
         np.testing.assert_allclose(pred, [2.37, 0.05], atol=1e-9)
     agent.set_task(None)
+
+
+@pytest.mark.parametrize(("task", "pulls"), [("hit", True), ("match", False), (None, False)])
+def test_a_deep_resting_puck_is_pulled_before_the_shot_only_in_the_hit_task(
+        player: AgentPlayer, task: str | None, pulls: bool) -> None:
+    agent = player.agent
+    agent.reset(0.0)
+    agent.set_task(task)
+    q = ROBOT.q_home_array.copy()
+    t = 0.0
+    reasons = []
+    for _ in range(15):
+        step = agent.step(AgentObs(puck_pos=np.array([1.26, 0.02, 0.0]), puck_stamp=t, q=q, dq=np.zeros(7)), t)
+        reasons.append((step.decision.mode, step.plan.mode, step.plan.reason))
+        t += 0.02
+    shoot = [r for r in reasons if r[0] == Mode.SHOOT]
+    assert len(shoot) >= 5  # the selector calls the deep resting puck shootable
+    assert all(r[2].startswith("pull: ") and r[1] == Mode.PREPARE for r in shoot) is pulls, shoot[-1]
+    assert any(r[2].startswith("pull: ") for r in shoot) is pulls
+    agent.set_task(None)

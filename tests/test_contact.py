@@ -576,3 +576,72 @@ def test_prepare_pushes_are_replanned_not_held() -> None:
     t = plan.t_contact - 0.5 * CP.common.lock_time
     again = prep.plan(belief([0.9, 0.42, 0.0, 0.0], t=t), HOME, t)
     assert not again.reason.startswith("held: ")
+
+
+@pytest.fixture(scope="module")
+def pulling() -> ModalContactPlanner:
+    planner = ModalContactPlanner.from_params(MODEL, SPEED, ShootingPlanner.from_params(SP), CP, TABLE, ROBOT)
+    assert planner.pull is not None  # contact.yaml pull.enabled
+    return planner
+
+
+@pytest.mark.parametrize("start", [(1.25, 0.05), (1.28, -0.2), (1.22, 0.25)])
+def test_a_deep_resting_puck_is_pulled_toward_the_centre_then_shot(pulling: ModalContactPlanner,
+                                                                  start: tuple[float, float]) -> None:
+    """Deep (base x > pull.x_min) and still: SHOOT walks round the puck and pushes it back
+    toward pull.target; the pushed puck's slide comes to rest in the pull's aim box, and
+    from there the shot is planned (a faster puck, P(goal) no lower than the deep shot's)."""
+    p = CP.pull
+    pulling.reset()
+    pulling.pull_active = True
+    puck = np.array(start)
+    b = belief([puck[0], puck[1], 0.0, 0.0])
+    mallet = HOME
+    radius = R + CP.prepare.stage_clearance
+    for _ in range(8):
+        plan = pulling.plan(Mode.SHOOT, b, mallet, 0.0)
+        assert plan.valid and plan.mode == Mode.PREPARE and plan.reason.startswith("pull: "), plan.reason
+        if np.linalg.norm(plan.mallet_vel) > 0.0:
+            break
+        assert np.linalg.norm(plan.mallet_pos - puck) == pytest.approx(radius, abs=1e-9)  # round, not through
+        mallet = MalletState(plan.mallet_pos.copy(), np.zeros(2))
+    else:
+        pytest.fail("the pull never pushed")
+    assert plan.mallet_pos[0] > puck[0] and plan.puck_vel_after[0] < 0.0  # from the far side, toward us
+    path = _slide_past_mallet(np.concatenate([plan.puck_pos, plan.puck_vel_after]), plan.mallet_pos)
+    rest = path[-1, :2]
+    assert p.aim_x_min - 0.05 <= rest[0] <= p.aim_x_max + 0.05 and abs(rest[1]) <= p.aim_y_abs_max + 0.05, rest
+    # resting there, the puck is shot, faster than from where it started
+    pulling.reset()
+    pulling.pull_active = False
+    deep_shot = pulling.plan(Mode.SHOOT, b, HOME, 0.0)
+    pulling.reset()
+    pulling.pull_active = True
+    shot = pulling.plan(Mode.SHOOT, belief([rest[0], rest[1], 0.0, 0.0]), HOME, 0.0)
+    assert deep_shot.valid and shot.valid and shot.mode == Mode.SHOOT, shot.reason
+    assert np.linalg.norm(shot.puck_vel_after) > 1.1 * np.linalg.norm(deep_shot.puck_vel_after)
+    assert shot.p_goal >= deep_shot.p_goal
+
+
+@pytest.mark.parametrize("mean, pulled", [
+    ([1.25, 0.0, 0.0, 0.0], True),
+    ([1.25, 0.0, -0.3, 0.0], False),   # coming our way on its own
+    ([1.25, 0.0, 0.0, 0.7], False),    # too fast
+    ([1.25, 0.35, 0.0, 0.0], False),   # by the side rim: no way round it
+    ([1.10, 0.0, 0.0, 0.0], False),    # not deep
+])
+def test_only_a_deep_puck_that_stays_deep_is_pulled_and_only_where_the_task_allows(
+        pulling: ModalContactPlanner, mean: list[float], pulled: bool) -> None:
+    for active in (True, False):
+        pulling.reset()
+        pulling.pull_active = active
+        plan = pulling.plan(Mode.SHOOT, belief(mean), HOME, 0.0)
+        assert plan.reason.startswith("pull: ") is (pulled and active), plan.reason
+    # hysteresis: a pull under way goes on for a puck just past the thresholds
+    pulling.reset()
+    pulling.pull_active = True
+    assert pulling.plan(Mode.SHOOT, belief([1.25, 0.0, 0.0, 0.0]), HOME, 0.0).reason.startswith("pull: ")
+    edge = [CP.pull.x_min - 0.5 * CP.pull.hysteresis, 0.0, 0.0, 0.0]
+    assert pulling.plan(Mode.SHOOT, belief(edge), HOME, 0.02).reason.startswith("pull: ")
+    pulling.reset()
+    assert not pulling.plan(Mode.SHOOT, belief(edge), HOME, 0.0).reason.startswith("pull: ")

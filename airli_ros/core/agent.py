@@ -24,7 +24,7 @@ from airli_ros.core.puck_dynamics import MalletState, PuckModel
 from airli_ros.core.puck_ekf import Belief, PuckEKF, load_estimator_config
 from airli_ros.core.vpsto import ContactTarget, MalletMPC, MpcConfig, MpcResult
 
-__all__ = ["TASKS", "AgentConfig", "shoot_allowed", "opponent_used", "task_mode", "strikes", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
+__all__ = ["TASKS", "AgentConfig", "shoot_allowed", "pull_used", "opponent_used", "task_mode", "strikes", "Stack", "build_stack", "build_mallet_mpc", "build_joint_qp", "rest_point",
            "AgentObs", "AgentStep", "Agent", "AgentPlayer", "load_agent_config", "make_puck_model",
            "mallet_state"]
 
@@ -52,6 +52,7 @@ class AgentConfig:
                                        doc="... faster than this (puck vx < -this)")
     opponent_ignored_in: tuple[str, ...] = param(
         ("hit",), doc="tasks whose far robot is not fed to the shot planner (contact.yaml opponent)")
+    pull_in: tuple[str, ...] = param(("hit",), doc="tasks in which SHOOT first pulls a deep puck (contact.yaml pull)")
     planner_max_substep: float = param(0.08, unit="s", lo=1e-4, hi=0.1,
                                        doc="sub-step of the contact planners' own puck model")
 
@@ -67,6 +68,17 @@ def shoot_allowed(config: AgentConfig, task: str | None) -> bool:
     half), so they shoot only when ``shoot_in_defend`` / ``shoot_in_prepare`` say so.
     """
     return {"defend": config.shoot_in_defend, "prepare": config.shoot_in_prepare}.get(task or "", True)
+
+
+def pull_used(config: AgentConfig, task: str | None) -> bool:
+    """Whether SHOOT pulls a deep puck toward the hit-region centre first in ``task``
+    (contact.yaml ``pull``; the agent and the contact planner node ask this).
+
+    In the hit task (the puck starts still or slow, 10 s to score) it scores deep
+    starts that a slow deep shot loses to the figure eight; in a match against the
+    baseline agent it loses goals (NOTES.md), so only tasks in ``pull_in`` pull.
+    """
+    return (task or "") in config.pull_in
 
 
 def opponent_used(config: AgentConfig, task: str | None) -> bool:
@@ -275,9 +287,11 @@ class Agent:
 
         In the defend and prepare tasks a shot fails the task (the puck must end in
         our half), so SHOOT plans are made there only when ``shoot_in_defend`` /
-        ``shoot_in_prepare`` say so; otherwise a SHOOT mode sends the mallet home.
+        ``shoot_in_prepare`` say so; otherwise a SHOOT mode sends the mallet home. Only
+        the tasks of ``pull_in`` pull a deep puck before the shot.
         """
         self._task = task
+        self.s.planner.pull_active = pull_used(self.s.config, task)
 
     @classmethod
     def from_params(cls, seed: int = 0) -> Agent:

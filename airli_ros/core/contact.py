@@ -259,6 +259,8 @@ class PrepareParams:
     stage_step: float = param(1.2, unit="rad", lo=0.1, hi=1.6, doc="walking around: angle gained per plan, at most")
     stage_speed: float = param(0.8, unit="m/s", lo=0.05, hi=5.0, doc="walking around: mean mallet speed")
     path_dt: float = param(0.02, unit="s", lo=0.001, hi=0.2, doc="puck path step of this planner")
+    own_slide_wins: bool = param(True, doc="no push when the puck's own slide to rest costs no more than "
+                                           "the best push (a pull pushes anyway)")
 
     def validate(self) -> None:
         if self.t_max <= self.t_min or self.speed_max < self.speed_min:
@@ -272,6 +274,41 @@ class PrepareParams:
 
 
 @dataclass(frozen=True)
+class PullParams:
+    """A deep puck that stays deep is pushed toward the hit-region centre before the shot
+    (``contact.yaml: pull``): from there the shot is faster than the speed map allows deep."""
+
+    enabled: bool = param(False, doc="SHOOT plans a pull (the prepare planner with the boxes below) first")
+    x_min: float = param(1.18, unit="m", lo=0.0, hi=3.0, doc="puck x above this ...")
+    vx_min: float = param(-0.1, unit="m/s", lo=-5.0, hi=5.0,
+                          doc="... with vx above this (not coming our way on its own) ...")
+    speed_max: float = param(0.5, unit="m/s", lo=0.0, hi=5.0, doc="... and slower than this ...")
+    y_abs_max: float = param(0.3, unit="m", lo=0.0, hi=1.0,
+                             doc="... with |y| up to this is pulled (nearer a side rim the mallet cannot "
+                                 "walk round the puck without touching it)")
+    hysteresis: float = param(0.05, unit="m or m/s", lo=0.0, hi=1.0,
+                              doc="added to the three conditions while a pull is on")
+    target_x: float = param(1.0, unit="m", lo=0.0, hi=3.0, doc="where the pulled puck should come to rest")
+    target_y: float = param(0.0, unit="m", lo=-1.0, hi=1.0)
+    aim_x_min: float = param(0.88, unit="m", lo=0.0, hi=3.0, doc="box the pulled puck's rest is aimed into")
+    aim_x_max: float = param(1.12, unit="m", lo=0.0, hi=3.0)
+    aim_y_abs_max: float = param(0.25, unit="m", lo=0.0, hi=1.0)
+
+    def validate(self) -> None:
+        if self.aim_x_max <= self.aim_x_min:
+            raise ConfigError("contact.yaml: pull.aim_x_max > aim_x_min is required")
+
+    def prepare_params(self, prepare: PrepareParams) -> PrepareParams:
+        """The prepare planner's settings for a pull: its target and boxes (a puck that
+        rests in the aim box is left alone)."""
+        return replace(
+            prepare, target_x=self.target_x, target_y=self.target_y,
+            aim_x_min=self.aim_x_min, aim_x_max=self.aim_x_max, aim_y_abs_max=self.aim_y_abs_max,
+            hold_x_min=self.aim_x_min, hold_x_max=self.aim_x_max, hold_y_abs_max=self.aim_y_abs_max,
+            own_slide_wins=False)
+
+
+@dataclass(frozen=True)
 class ContactParams:
     """Everything in ``params/contact.yaml``."""
 
@@ -279,6 +316,7 @@ class ContactParams:
     shoot: ShootContactParams = field(default_factory=ShootContactParams)
     defend: DefendParams = field(default_factory=DefendParams)
     prepare: PrepareParams = field(default_factory=PrepareParams)
+    pull: PullParams = field(default_factory=PullParams)
     opponent: OpponentParams = field(default_factory=OpponentParams)
 
 
@@ -1122,7 +1160,8 @@ class PreparePlanner(_Sampled):
         clear_best, any_best = best
         if any_best is None:
             return ContactPlan.invalid(self.mode, t, "no feasible prepare contact")
-        c_none = float(self.rest_cost(np.asarray(belief.mean, dtype=float).reshape(1, 4))[0])
+        c_none = (float(self.rest_cost(np.asarray(belief.mean, dtype=float).reshape(1, 4))[0])
+                  if p.own_slide_wins else math.inf)
         if clear_best is not None and clear_best.cost <= any_best.cost + p.stage_gain:
             if clear_best.cost >= c_none:
                 return ContactPlan.invalid(
@@ -1193,18 +1232,31 @@ class _PrepareChoice:
 class ModalContactPlanner:
     """One planner per mode; HOME (or an unknown mode) gives no plan.
 
+    In SHOOT, a puck that :class:`PullParams` calls deep and staying there is first
+    pulled: the ``pull`` planner (a :class:`PreparePlanner`) pushes it toward the
+    hit-region centre, and its plan (mode PREPARE: no follow-through) stands in for the
+    shot; when it has none (the puck rests in its aim box, or no push beats the puck's
+    own slide) the shot is planned as usual.
+
     Args:
         shoot: the SHOOT planner (None: shots are not planned).
         defend: the DEFEND planner.
         prepare: the PREPARE planner.
+        pull: the pull planner and its conditions (None: no pulls); ``pull_active``
+            switches it off for a task.
     """
 
     def __init__(self, shoot: ShootContactPlanner | None, defend: DefendPlanner,
-                 prepare: PreparePlanner) -> None:
+                 prepare: PreparePlanner,
+                 pull: tuple[PreparePlanner, PullParams] | None = None) -> None:
         self.planners: dict[Mode, ContactPlanner] = {Mode.DEFEND: defend, Mode.PREPARE: prepare}
         if shoot is not None:
             self.planners[Mode.SHOOT] = shoot
+        self.pull = pull if shoot is not None else None
+        self.pull_active = False  # the task allows pulls (agent.yaml pull_in: set by the agent / node)
+        self._pulling = False
         self._mode: Mode | None = None
+        self._active: ContactPlanner | None = None
         self.opponent: OpponentTracker | None = shoot.opponent if shoot is not None else None
 
     @classmethod
@@ -1221,8 +1273,10 @@ class ModalContactPlanner:
         shoot = (ShootContactPlanner(model, speed, shooter, params.shoot, c, table, robot,
                                      OpponentTracker(params.opponent), kinematics)
                  if shooter is not None else None)
+        pull = ((PreparePlanner(model, speed, params.pull.prepare_params(params.prepare), c, table, robot),
+                 params.pull) if params.pull.enabled else None)
         return cls(shoot, DefendPlanner(model, speed, params.defend, c, table, robot, kinematics),
-                   PreparePlanner(model, speed, params.prepare, c, table, robot))
+                   PreparePlanner(model, speed, params.prepare, c, table, robot), pull)
 
     def observe_opponent(self, t: float, pos: np.ndarray | None) -> None:
         """The opponent's mallet (base frame xy [m]) seen at ``t``; bad samples are ignored."""
@@ -1231,13 +1285,37 @@ class ModalContactPlanner:
 
     def reset(self) -> None:
         """Forget every planner's commitment and the opponent's track (new episode)."""
-        for planner in self.planners.values():
+        for planner in [*self.planners.values(), *([self.pull[0]] if self.pull else [])]:
             reset = getattr(planner, "reset", None)
             if callable(reset):
                 reset()
         if self.opponent is not None:
             self.opponent.reset()
         self._mode = None
+        self._active = None
+        self._pulling = False
+
+    def _pull_wanted(self, belief: PuckBelief) -> bool:
+        """Whether a SHOOT puck is deep and stays there (:class:`PullParams`, with hysteresis)."""
+        assert self.pull is not None
+        p = self.pull[1]
+        mean = np.asarray(belief.mean, dtype=float)
+        m = p.hysteresis if self._pulling else 0.0
+        self._pulling = bool(belief.valid and np.all(np.isfinite(mean))
+                             and mean[0] > p.x_min - m and mean[2] > p.vx_min - m
+                             and abs(mean[1]) < p.y_abs_max + m
+                             and math.hypot(mean[2], mean[3]) < p.speed_max + m)
+        return self._pulling
+
+    def _run(self, planner: ContactPlanner, puck_belief: PuckBelief, robot_state: MalletState,
+             t: float) -> ContactPlan:
+        """``planner``'s plan (a planner taking over from another one starts afresh)."""
+        if planner is not self._active:
+            reset = getattr(planner, "reset", None)
+            if callable(reset):
+                reset()
+            self._active = planner
+        return planner.plan(puck_belief, robot_state, t)
 
     def plan(self, mode: Mode, puck_belief: PuckBelief, robot_state: MalletState, t: float) -> ContactPlan:
         """Plan for ``mode`` (a mode switch resets the planner it enters); never raises."""
@@ -1246,12 +1324,12 @@ class ModalContactPlanner:
         except (TypeError, ValueError):
             return ContactPlan.invalid(Mode.HOME, t, f"unknown mode {mode!r}")
         planner = self.planners.get(m)
-        if planner is None:
-            self._mode = m
-            return ContactPlan.invalid(m, t, f"mode {m.name}: no contact planned")
         if m != self._mode:
-            reset = getattr(planner, "reset", None)
-            if callable(reset):
-                reset()
-            self._mode = m
-        return planner.plan(puck_belief, robot_state, t)
+            self._mode, self._active, self._pulling = m, None, False
+        if planner is None:
+            return ContactPlan.invalid(m, t, f"mode {m.name}: no contact planned")
+        if m == Mode.SHOOT and self.pull is not None and self.pull_active and self._pull_wanted(puck_belief):
+            plan = self._run(self.pull[0], puck_belief, robot_state, t)
+            if plan.valid:
+                return replace(plan, reason=f"pull: {plan.reason}")
+        return self._run(planner, puck_belief, robot_state, t)

@@ -42,6 +42,7 @@ from airli_ros.core.agent import (
     make_puck_model,
     mallet_state,
     opponent_used,
+    pull_used,
 )
 from airli_ros.core.contact import ContactPlan
 from airli_ros.core.geometry import load_robot, load_table
@@ -149,6 +150,7 @@ class ContactPlannerNode(Node):
         self.create_subscription(PuckState, self.topics.puck_state, self._on_puck, QOS_STATE)
         self.create_subscription(ModeMsg, self.topics.mode, self._on_mode, QOS_STATE)
         self.create_subscription(JointState, self.topics.joint_states, self._on_joints, QOS_SENSOR_SUB)
+        self.planner.pull_active = pull_used(cfg, p.task)
         tracker = self.planner.opponent
         self.uses_opponent = (tracker is not None and tracker.params.enabled
                               and opponent_used(cfg, p.task))
