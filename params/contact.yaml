@@ -126,7 +126,7 @@ pull:                       # SHOOT: a deep puck that stays deep is first pushed
   speed_max: 0.5            # [m/s] ... and slower than this ...
   y_abs_max: 0.3            # [m] ... with |y| up to this is pulled (nearer a side rim the mallet cannot walk
                             #     round the puck without touching it)
-  hysteresis: 0.05          # [m or m/s] added to the three conditions while a pull is on
+  hysteresis: 0.05          # [m or m/s] added to the four bounds while a pull is on
   target_x: 1.0             # [m] where the pulled puck should come to rest ...
   target_y: 0.0             # [m]
   aim_x_min: 0.88           # [m] ... aimed into this box (a puck resting in it is left alone: shot)

@@ -287,7 +287,7 @@ class PullParams:
                              doc="... with |y| up to this is pulled (nearer a side rim the mallet cannot "
                                  "walk round the puck without touching it)")
     hysteresis: float = param(0.05, unit="m or m/s", lo=0.0, hi=1.0,
-                              doc="added to the three conditions while a pull is on")
+                              doc="added to the four bounds while a pull is on")
     target_x: float = param(1.0, unit="m", lo=0.0, hi=3.0, doc="where the pulled puck should come to rest")
     target_y: float = param(0.0, unit="m", lo=-1.0, hi=1.0)
     aim_x_min: float = param(0.88, unit="m", lo=0.0, hi=3.0, doc="box the pulled puck's rest is aimed into")
@@ -1235,8 +1235,8 @@ class ModalContactPlanner:
     In SHOOT, a puck that :class:`PullParams` calls deep and staying there is first
     pulled: the ``pull`` planner (a :class:`PreparePlanner`) pushes it toward the
     hit-region centre, and its plan (mode PREPARE: no follow-through) stands in for the
-    shot; when it has none (the puck rests in its aim box, or no push beats the puck's
-    own slide) the shot is planned as usual.
+    shot; when it has none (the puck comes to rest in its aim box, or no push is
+    feasible) the shot is planned as usual.
 
     Args:
         shoot: the SHOOT planner (None: shots are not planned).
@@ -1295,10 +1295,8 @@ class ModalContactPlanner:
         self._active = None
         self._pulling = False
 
-    def _pull_wanted(self, belief: PuckBelief) -> bool:
-        """Whether a SHOOT puck is deep and stays there (:class:`PullParams`, with hysteresis)."""
-        assert self.pull is not None
-        p = self.pull[1]
+    def _pull_wanted(self, p: PullParams, belief: PuckBelief) -> bool:
+        """Whether a SHOOT puck is deep and stays there (``p``, with hysteresis)."""
         mean = np.asarray(belief.mean, dtype=float)
         m = p.hysteresis if self._pulling else 0.0
         self._pulling = bool(belief.valid and np.all(np.isfinite(mean))
@@ -1328,8 +1326,10 @@ class ModalContactPlanner:
             self._mode, self._active, self._pulling = m, None, False
         if planner is None:
             return ContactPlan.invalid(m, t, f"mode {m.name}: no contact planned")
-        if m == Mode.SHOOT and self.pull is not None and self.pull_active and self._pull_wanted(puck_belief):
-            plan = self._run(self.pull[0], puck_belief, robot_state, t)
-            if plan.valid:
-                return replace(plan, reason=f"pull: {plan.reason}")
+        if m == Mode.SHOOT and self.pull is not None and self.pull_active:
+            pull_planner, pull_params = self.pull
+            if self._pull_wanted(pull_params, puck_belief):
+                plan = self._run(pull_planner, puck_belief, robot_state, t)
+                if plan.valid:
+                    return replace(plan, reason=f"pull: {plan.reason}")
         return self._run(planner, puck_belief, robot_state, t)
