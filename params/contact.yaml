@@ -132,6 +132,9 @@ pull:                       # SHOOT: a deep puck that stays deep is first pushed
   aim_x_min: 0.88           # [m] ... aimed into this box (a puck resting in it is left alone: shot)
   aim_x_max: 1.12           # [m]
   aim_y_abs_max: 0.25       # [m]
+  no_shot_s: 0.3            # [s] a SHOOT puck with no shot this long while it slides toward our end ...
+  no_shot_vx_max: -0.05     # [m/s] ... at vx below this is pulled too (hit 263 -> 264 of 300 on seeds 1000-1299,
+                            #     269 -> 272 on 2000-2299; without the wait: 265, with 10 lost)
 
 opponent:                   # the opponent's mallet (mocap OpponentMallet): shots aim past it
   enabled: true             # shots aim past the opponent; not in the tasks of agent.yaml opponent_ignored_in

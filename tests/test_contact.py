@@ -645,3 +645,26 @@ def test_only_a_deep_puck_that_stays_deep_is_pulled_and_only_where_the_task_allo
     assert pulling.plan(Mode.SHOOT, belief(edge), HOME, 0.02).reason.startswith("pull: ")
     pulling.reset()
     assert not pulling.plan(Mode.SHOOT, belief(edge), HOME, 0.0).reason.startswith("pull: ")
+
+
+def test_a_puck_sliding_to_our_end_with_no_shot_is_pushed_back_after_a_wait(pulling: ModalContactPlanner) -> None:
+    mean0 = np.array([0.85, 0.3, -0.2, 0.0])  # its run-up does not fit before our end rim
+    for active in (True, False):
+        pulling.reset()
+        pulling.pull_active = active
+        plans = []
+        for k in range(25):
+            t = 0.02 * k
+            m = mean0.copy()
+            m[:2] += m[2:] * t
+            plans.append((t, pulling.plan(Mode.SHOOT, belief(list(m), t=t), HOME, t)))
+        waited = [p for t, p in plans if t < CP.pull.no_shot_s - 1e-9]
+        assert all(not p.valid for p in waited), [p.reason for p in waited]
+        later = [p for t, p in plans if t >= CP.pull.no_shot_s - 1e-9]
+        if not active:
+            assert all(not p.valid for p in later)
+            continue
+        pushes = [p for p in later if p.valid and p.reason.startswith("pull (no shot): ")]
+        assert len(pushes) >= 0.8 * len(later) and all(p.mode == Mode.PREPARE for p in pushes)
+        push = next(p for p in pushes if np.linalg.norm(p.mallet_vel) > 0.0)
+        assert push.puck_vel_after[0] > 0.0  # back toward the hit-region centre

@@ -293,6 +293,10 @@ class PullParams:
     aim_x_min: float = param(0.88, unit="m", lo=0.0, hi=3.0, doc="box the pulled puck's rest is aimed into")
     aim_x_max: float = param(1.12, unit="m", lo=0.0, hi=3.0)
     aim_y_abs_max: float = param(0.25, unit="m", lo=0.0, hi=1.0)
+    no_shot_s: float = param(0.3, unit="s", lo=0.0, hi=10.0,
+                             doc="a SHOOT puck with no shot this long while it slides toward our end ...")
+    no_shot_vx_max: float = param(-0.05, unit="m/s", lo=-5.0, hi=5.0,
+                                  doc="... at vx below this is pulled too (pushed back toward the centre)")
 
     def validate(self) -> None:
         if self.aim_x_max <= self.aim_x_min:
@@ -1236,7 +1240,8 @@ class ModalContactPlanner:
     pulled: the ``pull`` planner (a :class:`PreparePlanner`) pushes it toward the
     hit-region centre, and its plan (mode PREPARE: no follow-through) stands in for the
     shot; when it has none (the puck comes to rest in its aim box, or no push is
-    feasible) the shot is planned as usual.
+    feasible) the shot is planned as usual. A puck that has had no shot for
+    ``no_shot_s`` while it slides toward our end is pulled the same way.
 
     Args:
         shoot: the SHOOT planner (None: shots are not planned).
@@ -1255,6 +1260,7 @@ class ModalContactPlanner:
         self.pull = pull if shoot is not None else None
         self.pull_active = False  # the task allows pulls (agent.yaml pull_in: set by the agent / node)
         self._pulling = False
+        self._no_shot_since: float | None = None
         self._mode: Mode | None = None
         self._active: ContactPlanner | None = None
         self.opponent: OpponentTracker | None = shoot.opponent if shoot is not None else None
@@ -1294,6 +1300,7 @@ class ModalContactPlanner:
         self._mode = None
         self._active = None
         self._pulling = False
+        self._no_shot_since = None
 
     def _pull_wanted(self, p: PullParams, belief: PuckBelief) -> bool:
         """Whether a SHOOT puck is deep and stays there (``p``, with hysteresis)."""
@@ -1332,4 +1339,15 @@ class ModalContactPlanner:
                 plan = self._run(pull_planner, puck_belief, robot_state, t)
                 if plan.valid:
                     return replace(plan, reason=f"pull: {plan.reason}")
-        return self._run(planner, puck_belief, robot_state, t)
+        shot = self._run(planner, puck_belief, robot_state, t)
+        if shot.valid or m != Mode.SHOOT:
+            self._no_shot_since = None
+        elif self._no_shot_since is None:
+            self._no_shot_since = t
+        if (not shot.valid and self._no_shot_since is not None and self.pull is not None
+                and self.pull_active and t - self._no_shot_since >= self.pull[1].no_shot_s
+                and puck_belief.valid and float(np.asarray(puck_belief.mean)[2]) < self.pull[1].no_shot_vx_max):
+            plan = self._run(self.pull[0], puck_belief, robot_state, t)
+            if plan.valid:
+                return replace(plan, reason=f"pull (no shot): {plan.reason}")
+        return shot
