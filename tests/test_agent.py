@@ -139,18 +139,27 @@ def test_a_sliding_puck_the_defend_task_may_not_shoot_is_defended(vx: float, pla
     assert task_mode(cfg, "prepare", Mode.SHOOT, vx) == Mode.PREPARE
 
 
+def _still_puck_steps(agent, task: str | None, puck_xy: list[float], n: int,  # type: ignore[no-untyped-def]
+                      opponent_mallet: np.ndarray | None = None) -> list:
+    """``n`` agent ticks of 20 ms (after a reset, with ``task``) with the puck still at
+    ``puck_xy`` and the arm held at home: (t, AgentStep) pairs."""
+    agent.reset(0.0)
+    agent.set_task(task)
+    q = ROBOT.q_home_array.copy()
+    out = []
+    for k in range(n):
+        t = 0.02 * k
+        out.append((t, agent.step(AgentObs(puck_pos=np.array([*puck_xy, 0.0]), puck_stamp=t, q=q,
+                                           dq=np.zeros(7), opponent_mallet=opponent_mallet), t)))
+    return out
+
+
 @pytest.mark.parametrize(("task", "fed"), [("hit", False), ("match", True), (None, True)])
 def test_the_opponents_mallet_reaches_the_shot_planner_except_in_the_hit_task(
         player: AgentPlayer, task: str | None, fed: bool) -> None:
     agent = player.agent
-    agent.reset(0.0)
-    agent.set_task(task)
-    q = ROBOT.q_home_array.copy()
-    t = 0.0
-    for _ in range(10):
-        agent.step(AgentObs(puck_pos=np.array([1.0, 0.0, 0.0]), puck_stamp=t, q=q, dq=np.zeros(7),
-                            opponent_mallet=np.array([2.37, 0.05])), t)
-        t += 0.02
+    steps = _still_puck_steps(agent, task, [1.0, 0.0], 10, opponent_mallet=np.array([2.37, 0.05]))
+    t = steps[-1][0] + 0.02
     pred = agent.s.planner.opponent.predict(t, t + 0.3)
     assert (pred is not None) == fed
     if fed:
@@ -162,15 +171,8 @@ def test_the_opponents_mallet_reaches_the_shot_planner_except_in_the_hit_task(
 def test_a_deep_resting_puck_is_pulled_before_the_shot_only_in_the_hit_task(
         player: AgentPlayer, task: str | None, pulls: bool) -> None:
     agent = player.agent
-    agent.reset(0.0)
-    agent.set_task(task)
-    q = ROBOT.q_home_array.copy()
-    t = 0.0
-    reasons = []
-    for _ in range(15):
-        step = agent.step(AgentObs(puck_pos=np.array([1.26, 0.02, 0.0]), puck_stamp=t, q=q, dq=np.zeros(7)), t)
-        reasons.append((step.decision.mode, step.plan.mode, step.plan.reason))
-        t += 0.02
+    reasons = [(s.decision.mode, s.plan.mode, s.plan.reason)
+               for _, s in _still_puck_steps(agent, task, [1.26, 0.02], 15)]
     shoot = [r for r in reasons if r[0] == Mode.SHOOT]
     assert len(shoot) >= 5  # the selector calls the deep resting puck shootable
     assert all(r[2].startswith("pull: ") and r[1] == Mode.PREPARE for r in shoot) is pulls, shoot[-1]

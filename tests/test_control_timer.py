@@ -117,10 +117,9 @@ def test_late_samples_skip_missed_periods_and_a_jump_back_restarts_one_period_on
     node.destroy_node()
 
 
-def test_the_lockstep_executor_runs_the_tick_after_the_inputs_and_the_meter_counts_it_as_a_timer(context) -> None:  # type: ignore[no-untyped-def]
-    node = _node(context, sim=True, meter=True, clock_mode="lockstep")
-    pub = node.create_publisher(Clock, "/clock", QOS_CLOCK)
-    work_s = 0.003
+def _metered_tick(node, work_s: float) -> tuple[list[int], Diagnostics]:  # type: ignore[no-untyped-def]
+    """A 20 ms control timer on ``node`` whose tick records its time and works ``work_s``,
+    and the node's diagnostics with the callback meter installed."""
     fired: list[int] = []
 
     def tick() -> None:
@@ -131,6 +130,14 @@ def test_the_lockstep_executor_runs_the_tick_after_the_inputs_and_the_meter_coun
     diag = Diagnostics(node, "control_timer_test: x", period_s=0.0)
     assert diag.meter is not None
     diag.meter.install()
+    return fired, diag
+
+
+def test_the_lockstep_executor_runs_the_tick_after_the_inputs_and_the_meter_counts_it_as_a_timer(context) -> None:  # type: ignore[no-untyped-def]
+    node = _node(context, sim=True, meter=True, clock_mode="lockstep")
+    pub = node.create_publisher(Clock, "/clock", QOS_CLOCK)
+    work_s = 0.003
+    fired, diag = _metered_tick(node, work_s)
     executor = LockstepExecutor()
     executor.add_node(node)
     n = 200
@@ -150,21 +157,12 @@ def test_the_lockstep_executor_runs_the_tick_after_the_inputs_and_the_meter_coun
 def test_an_events_executor_runs_the_tick_once_for_every_lockstep_clock(context) -> None:  # type: ignore[no-untyped-def]
     """The executor the nodes spin in: every /clock at a 20 ms step gives one tick at
     that time, sample by sample, as the lockstep bridge waits for each command; the
-    tick runs inside the /clock callback, and the meter splits the two."""
+    tick runs after the /clock callback (the steady-time relay), timed as a timer."""
     node = _node(context, sim=True, meter=True, clock_mode="lockstep")
     feeder = rclpy.create_node("control_timer_clock", context=context)
     pub = feeder.create_publisher(Clock, "/clock", QOS_CLOCK)
-    fired: list[int] = []
     work_s = 0.002
-
-    def tick() -> None:
-        fired.append(node.get_clock().now().nanoseconds)
-        time.sleep(work_s)
-
-    create_control_timer(node, 0.02, tick)
-    diag = Diagnostics(node, "control_timer_test: x", period_s=0.0)
-    assert diag.meter is not None
-    diag.meter.install()
+    fired, diag = _metered_tick(node, work_s)
     spinner = BackgroundSpinner([node], context=context).__enter__()
     try:
         deadline = time.monotonic() + 10.0

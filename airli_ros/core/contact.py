@@ -1333,21 +1333,20 @@ class ModalContactPlanner:
             self._mode, self._active, self._pulling = m, None, False
         if planner is None:
             return ContactPlan.invalid(m, t, f"mode {m.name}: no contact planned")
-        if m == Mode.SHOOT and self.pull is not None and self.pull_active:
-            pull_planner, pull_params = self.pull
-            if self._pull_wanted(pull_params, puck_belief):
-                plan = self._run(pull_planner, puck_belief, robot_state, t)
-                if plan.valid:
-                    return replace(plan, reason=f"pull: {plan.reason}")
+        pull = self.pull if m == Mode.SHOOT and self.pull_active else None
+        if pull is not None and self._pull_wanted(pull[1], puck_belief):
+            plan = self._run(pull[0], puck_belief, robot_state, t)
+            if plan.valid:
+                return replace(plan, reason=f"pull: {plan.reason}")
         shot = self._run(planner, puck_belief, robot_state, t)
         if shot.valid or m != Mode.SHOOT:
             self._no_shot_since = None
-        elif self._no_shot_since is None:
+            return shot
+        if self._no_shot_since is None:
             self._no_shot_since = t
-        if (not shot.valid and self._no_shot_since is not None and self.pull is not None
-                and self.pull_active and t - self._no_shot_since >= self.pull[1].no_shot_s
-                and puck_belief.valid and float(np.asarray(puck_belief.mean)[2]) < self.pull[1].no_shot_vx_max):
-            plan = self._run(self.pull[0], puck_belief, robot_state, t)
+        if (pull is not None and t - self._no_shot_since >= pull[1].no_shot_s and puck_belief.valid
+                and float(np.asarray(puck_belief.mean)[2]) < pull[1].no_shot_vx_max):
+            plan = self._run(pull[0], puck_belief, robot_state, t)
             if plan.valid:
                 return replace(plan, reason=f"pull (no shot): {plan.reason}")
         return shot

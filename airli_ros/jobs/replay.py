@@ -152,6 +152,13 @@ def parse_override(text: str) -> ParamOverride:
 
 
 # --------------------------------------------------------------------------- executor
+def _sim_time_timers(node: Any) -> list[Any]:
+    """The node's control timers under a lockstep clock (nodes/common.py imports rclpy: lazily)."""
+    from airli_ros.nodes.common import sim_time_timers
+
+    return sim_time_timers(node)
+
+
 def _ros_time_timer(entity: Any) -> bool:
     from rclpy.clock_type import ClockType
 
@@ -201,10 +208,8 @@ class LockstepExecutor:
 
     def add_node(self, node: Any) -> None:
         """Add a node; nodes run in the order they were added."""
-        from airli_ros.nodes.common import sim_time_timers
-
         self._nodes.append(node)
-        for sim_timer in sim_time_timers(node):  # run here, after the node's inputs
+        for sim_timer in _sim_time_timers(node):  # run here, after the node's inputs
             sim_timer.deferred = True
         probe = _probe_for(node)
         if probe is not None:
@@ -225,8 +230,6 @@ class LockstepExecutor:
                 time.sleep(_PROBE_POLL_S)
 
     def _run_timers(self, node: Any) -> int:
-        from airli_ros.nodes.common import sim_time_timers
-
         count = 0
         for timer in list(node.timers):
             if not _ros_time_timer(timer) or timer.is_canceled():
@@ -238,7 +241,7 @@ class LockstepExecutor:
             timer.callback()
             count += 1
             self._wait_probes()
-        for sim_timer in sim_time_timers(node):  # the nodes' control timers under sim time
+        for sim_timer in _sim_time_timers(node):  # the nodes' control timers under sim time
             if sim_timer.take_pending():
                 sim_timer.callback()
                 count += 1
@@ -327,9 +330,7 @@ class _PredictionProbe:
         self._node = node
         self._ticks = 0
         self._settled = 0  # ticks known to be finished
-        from airli_ros.nodes.common import sim_time_timers
-
-        for timer in [*(t for t in node.timers if _ros_time_timer(t)), *sim_time_timers(node)]:
+        for timer in [*(t for t in node.timers if _ros_time_timer(t)), *_sim_time_timers(node)]:
             timer.callback = self._counted(timer.callback)
 
     def _counted(self, inner: Callable[[], Any]) -> Callable[[], Any]:
