@@ -668,3 +668,8 @@ def test_a_puck_sliding_to_our_end_with_no_shot_is_pushed_back_after_a_wait(pull
         assert len(pushes) >= 0.8 * len(later) and all(p.mode == Mode.PREPARE for p in pushes)
         push = next(p for p in pushes if np.linalg.norm(p.mallet_vel) > 0.0)
         assert push.puck_vel_after[0] > 0.0  # back toward the hit-region centre
+        # the push keeps its contact time tick after tick: the shot planner, consulted
+        # first every tick, does not reset the pull's commitment (the contact would
+        # otherwise recede with the puck and never come)
+        first = [p.t_contact for p in pushes[:5]]
+        assert len(first) == 5 and max(first) - min(first) < 1e-9, first

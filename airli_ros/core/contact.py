@@ -1314,13 +1314,19 @@ class ModalContactPlanner:
 
     def _run(self, planner: ContactPlanner, puck_belief: PuckBelief, robot_state: MalletState,
              t: float) -> ContactPlan:
-        """``planner``'s plan (a planner taking over from another one starts afresh)."""
+        """``planner``'s plan; it starts afresh unless its plan was the one that went out
+        last (a planner that is only consulted, as the shot before a no-shot pull, does not
+        take the commitment from the one in charge)."""
         if planner is not self._active:
             reset = getattr(planner, "reset", None)
             if callable(reset):
                 reset()
-            self._active = planner
         return planner.plan(puck_belief, robot_state, t)
+
+    def _out(self, planner: ContactPlanner, plan: ContactPlan) -> ContactPlan:
+        """``plan``, from ``planner``, goes out: that planner is the one in charge."""
+        self._active = planner
+        return plan
 
     def plan(self, mode: Mode, puck_belief: PuckBelief, robot_state: MalletState, t: float) -> ContactPlan:
         """Plan for ``mode`` (a mode switch resets the planner it enters); never raises."""
@@ -1337,16 +1343,16 @@ class ModalContactPlanner:
         if pull is not None and self._pull_wanted(pull[1], puck_belief):
             plan = self._run(pull[0], puck_belief, robot_state, t)
             if plan.valid:
-                return replace(plan, reason=f"pull: {plan.reason}")
+                return self._out(pull[0], replace(plan, reason=f"pull: {plan.reason}"))
         shot = self._run(planner, puck_belief, robot_state, t)
         if shot.valid or m != Mode.SHOOT:
             self._no_shot_since = None
-            return shot
+            return self._out(planner, shot)
         if self._no_shot_since is None:
             self._no_shot_since = t
         if (pull is not None and t - self._no_shot_since >= pull[1].no_shot_s and puck_belief.valid
                 and float(np.asarray(puck_belief.mean)[2]) < pull[1].no_shot_vx_max):
             plan = self._run(pull[0], puck_belief, robot_state, t)
             if plan.valid:
-                return replace(plan, reason=f"pull (no shot): {plan.reason}")
-        return shot
+                return self._out(pull[0], replace(plan, reason=f"pull (no shot): {plan.reason}"))
+        return self._out(planner, shot)
