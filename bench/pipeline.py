@@ -283,12 +283,19 @@ def _newest_before(arrivals: list[tuple[float, int]], keys: list[float], w: floa
     return arrivals[i - 1] if i > 0 else None
 
 
+STAGES = ("mocap sample -> puck state", "puck state -> contact plan",
+          "contact plan -> mallet reference", "mallet reference -> joint command")
+
+
 def e2e_latencies(rec: Records, window: Window, mocap_latency_s: float
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """[s] of the window's commands: (mocap stamp -> command in sim time, the same in wall time).
+                  ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """[s] of the window's commands: (mocap stamp -> command in sim time, the same in wall
+    time, the wall time between the arrivals of each traced stage's input and output).
 
     Sim time at a wall instant is read off the mocap arrivals (a sample stamped s is
-    published at sim time s + ``mocap_latency_s``), interpolated.
+    published at sim time s + ``mocap_latency_s``), interpolated. A stage's time is its
+    compute plus the wait for its tick (a stage on a timer uses an input that came
+    before the tick), so the stages show where the chain waits.
     """
     chains = [sorted(x) for x in (rec.refs, rec.plans, rec.puck)]
     keys = [[a for a, _ in c] for c in chains]
@@ -296,24 +303,28 @@ def e2e_latencies(rec: Records, window: Window, mocap_latency_s: float
     clock_w = np.asarray([w for w, _ in clock])
     clock_s = np.asarray([s for _, s in clock])
     e2e, wall = [], []
+    stages: dict[str, list[float]] = {name: [] for name in STAGES}
     for w_cmd, _ in sorted(rec.commands):
         if not window.start <= w_cmd < window.end:
             continue
-        w = w_cmd
+        arrivals = [w_cmd]
         found = None
         for chain, k in zip(chains, keys, strict=True):
-            found = _newest_before(chain, k, w)
+            found = _newest_before(chain, k, arrivals[-1])
             if found is None:
                 break
-            w = found[0]
+            arrivals.append(found[0])
         if found is None:
             continue
         w_mocap = rec.mocap.get(found[1])
         if w_mocap is None:
             continue
+        arrivals.append(w_mocap)
         wall.append(w_cmd - w_mocap + mocap_latency_s)
         e2e.append(float(np.interp(w_cmd, clock_w, clock_s)) - found[1] * 1e-9)
-    return np.asarray(e2e), np.asarray(wall)
+        for name, later, earlier in zip(STAGES, arrivals[-2::-1], arrivals[:0:-1], strict=True):
+            stages[name].append(later - earlier)
+    return np.asarray(e2e), np.asarray(wall), {k: np.asarray(v) for k, v in stages.items()}
 
 
 def _group(kind: str) -> str:
@@ -394,12 +405,15 @@ def report(rec: Records, window: Window, opts: Any, args: argparse.Namespace,
                         ("input", "/clock and joint-state callbacks (1 kHz)")):
         part = np.sum(list(tick_compute(rec, window, ours, group).values()), axis=0)
         rows.append((f"  of it: {text} [ms]", _pct(part, 50), _pct(part, 99), "(info)", None))
-    e2e, wall = e2e_latencies(rec, window, mocap_latency_s)
+    e2e, wall, stages = e2e_latencies(rec, window, mocap_latency_s)
     e2e99 = _pct(e2e, 99)
     rows.append(("end-to-end: mocap stamp -> joint command, sim time [ms]", _pct(e2e, 50),
                  e2e99, f"p99 <= {TARGET_E2E_P99_MS:g}", bool(e2e99 <= TARGET_E2E_P99_MS)))
     rows.append(("  the same in wall time (+ mocap latency) [ms]", _pct(wall, 50),
                  _pct(wall, 99), "(info)", None))
+    for name, values in stages.items():
+        rows.append((f"  of it: {name}, wall [ms]", _pct(values, 50), _pct(values, 99),
+                     "(info; wait + compute)", None))
     for name, value, p99, target, _ in rows:
         print(f"{name:58s} {value:8.2f} {p99:8.2f}  {target}")
     in_window = sum(window.start <= w < window.end for w, _ in rec.commands)

@@ -360,7 +360,7 @@ class GraphStrikeBench:
         valid = sim_t_next >= trial["t0_sim"] - 1e-9
         c_pos, c_vel = trial["c_pos"], trial["c_vel"]
         data = ContactPlanData(
-            t=offset + sim_t_next - self.dt, frame_id=self.topics.base_frame,
+            t=offset + sim_t_next, frame_id=self.topics.base_frame,
             mode=int(Mode.SHOOT if valid else Mode.HOME), valid=bool(valid),
             contact_time=offset + trial["contact_sim_t"], mallet_pos=c_pos.copy(),
             mallet_vel=c_vel.copy(), puck_pos=c_pos.copy(), angle=0.0, p_goal=0.0,

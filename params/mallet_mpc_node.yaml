@@ -15,6 +15,9 @@ joint_state_timeout_s: 0.05    # [s] a joint state older than this (stamp vs ROS
 joint_state_max_future_s: 0.05 # [s] a joint state stamped further ahead of the clock: braking reference
 plan_max_age_s: 0.2            # [s] a contact plan older than this is ignored: go to the rest point
 plan_max_future_s: 0.1         # [s] a contact plan stamped further ahead of the clock is rejected
+plan_period_s: 0.02            # [s] the contact planner's tick period (contact_planner_node.yaml rate_hz 50)
+plan_sync_s: 0.01              # [s] ROS time a tick waits for its period's plan while the planner is alive (lockstep: planner then MPC in one tick; realtime: the tick falls in behind the planner's); 0: never wait
+plan_sync_wall_s: 0.1          # [s] wall time a tick waits for it at most
 accept_empty_frame: true       # a contact plan with an empty header.frame_id counts as in the base frame
 compute_budget_s: 0.02         # [s] wall time per tick; slower ticks are counted and logged (slow_ticks)
 stats_window: 500              # [-] ticks in the compute-time figures of /diagnostics

@@ -368,3 +368,95 @@ def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     for option in ("--robot", "--topics", "--params", "--rate", "--seed"):
         assert option in out
+
+
+def test_a_tick_waits_for_the_plan_of_its_period_while_the_planner_is_alive() -> None:
+    """Plan sync: a tick whose period's plan is not in (the planner's newest is from the
+    period before) waits; the plan's arrival runs it, planned toward that plan for the
+    tick's time; a joint state stamped ``plan_sync_s`` past the tick ends the wait with
+    the last plan; a silent planner (newest plan two periods old) is not waited for."""
+    tag = f"mpcs{os.getpid()}"
+    ctx = make_context(tag)
+    topics = dataclasses.replace(
+        load_topics(), joint_states=f"/{tag}/joint_states", contact_plan=f"/{tag}/contact_plan",
+        mallet_reference=f"/{tag}/reference", mallet_trajectory=f"/{tag}/trajectory")
+    params = dataclasses.replace(NODE_PARAMS, plan_sync_wall_s=5.0)  # the wall limit stays out
+    ticks: list[MpcTick] = []
+    node = MalletMpcNode(params, topics=topics, context=ctx, on_tick=ticks.append,
+                         parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True),
+                                              Parameter("clock_mode", value="lockstep")])
+    probe = rclpy.create_node("mpcs_probe", context=ctx)
+    clock_pub = probe.create_publisher(Clock, "/clock", QOS_CLOCK)
+    js_pub = probe.create_publisher(JointState, topics.joint_states, QOS_SENSOR)
+    plan_pub = probe.create_publisher(ContactPlan, topics.contact_plan, QOS_STATE)
+    refs: list[float] = []
+    probe.create_subscription(MalletReference, topics.mallet_reference,
+                              lambda m: refs.append(from_stamp(m.header.stamp)), QOS_STATE)
+    period = 1.0 / params.rate_hz
+    contact = T0_NS / 1e9 + 0.6
+    aims = {0: np.array([1.10, -0.05]), 1: np.array([1.05, 0.10])}  # plan of tick k aims here
+
+    def plan(t: float, k: int) -> None:
+        plan_pub.publish(contact_plan_to_msg(ContactPlanData(
+            t=t, frame_id=topics.base_frame, mode=int(Mode.SHOOT), valid=True,
+            contact_time=contact, mallet_pos=aims[k], mallet_vel=TARGET_VEL,
+            puck_pos=aims[k] + np.array([0.08, 0.0]), angle=0.0, p_goal=0.5,
+            expected_speed=1.0, reason="test")))
+
+    def step(ns: int) -> None:  # the bridge's order: joint state, then /clock
+        js_pub.publish(joint_state_to_msg(JointStateData(
+            t=ns / 1e9, names=topics.joint_names, q=Q_HELD, dq=np.zeros(7), tau=np.zeros(0))))
+        clock_pub.publish(Clock(clock=ns_to_stamp(ns)))
+
+    tick_ns = [T0_NS + round(k * period * 1e9) for k in range(4)]
+    try:
+        with BackgroundSpinner([node, probe], context=ctx):
+            _wait_for(lambda: js_pub.get_subscription_count() > 0
+                      and plan_pub.get_subscription_count() > 0
+                      and probe.count_publishers(topics.mallet_reference) > 0
+                      and clock_pub.get_subscription_count() > 0, "discovery")
+            # tick 0: its plan is in before its clock -> planned at once (the node takes
+            # plans only once it has a clock)
+            step(tick_ns[0] - STEP_NS)
+            _wait_for(lambda: node.diagnostics.count("joint_states") >= 1, "the first clock")
+            time.sleep(0.05)
+            plan(tick_ns[0] / 1e9, 0)
+            _wait_for(lambda: node.diagnostics.count("plans") >= 1, "the first plan")
+            n0 = len(refs)  # a first sample may tick too (no plan then)
+            step(tick_ns[0])
+            _wait_for(lambda: len(refs) > n0, "tick 0's reference")
+            assert node.diagnostics.count("plan_waits") == 0
+            np.testing.assert_allclose(ticks[-1].plan_used.pos, aims[0], atol=0)
+            refs[:] = refs[-1:]
+            # tick 1: no plan yet -> it waits; the plan comes -> planned toward it, for tick 1
+            step(tick_ns[1])
+            _wait_for(lambda: node.diagnostics.count("plan_waits") >= 1, "tick 1's wait")
+            time.sleep(0.2)
+            assert len(refs) == 1  # nothing while it waits
+            plan(tick_ns[1] / 1e9, 1)
+            _wait_for(lambda: len(refs) >= 2, "tick 1's reference")
+            assert refs[1] == pytest.approx(tick_ns[1] / 1e9 + REF_AHEAD, abs=1e-9)
+            np.testing.assert_allclose(ticks[-1].plan_used.pos, aims[1], atol=0)
+            assert ticks[-1].t == pytest.approx(tick_ns[1] / 1e9, abs=1e-9)
+            # tick 2: no plan; a joint state plan_sync_s later ends the wait, with plan 1
+            step(tick_ns[2])
+            _wait_for(lambda: node.diagnostics.count("plan_waits") >= 2, "tick 2's wait")
+            sync_ns = round(params.plan_sync_s * 1e9)
+            for ns in range(tick_ns[2] + STEP_NS, tick_ns[2] + sync_ns, STEP_NS):
+                step(ns)
+            time.sleep(0.2)
+            assert len(refs) == 2
+            step(tick_ns[2] + sync_ns)
+            _wait_for(lambda: len(refs) >= 3, "tick 2's reference after the wait")
+            assert refs[2] == pytest.approx(tick_ns[2] / 1e9 + REF_AHEAD, abs=1e-9)
+            np.testing.assert_allclose(ticks[-1].plan_used.pos, aims[1], atol=0)
+            assert node.diagnostics.count("plan_wait_timeouts") == 1
+            # tick 3: the newest plan is two periods old (a silent planner): no wait
+            step(tick_ns[3])
+            _wait_for(lambda: len(refs) >= 4, "tick 3's reference")
+            assert node.diagnostics.count("plan_waits") == 2
+            assert refs[3] == pytest.approx(tick_ns[3] / 1e9 + REF_AHEAD, abs=1e-9)
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        ctx.try_shutdown()

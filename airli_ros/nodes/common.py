@@ -98,6 +98,7 @@ __all__ = [
 T = TypeVar("T")
 
 _NS_PER_S = 1_000_000_000
+EPS_T = 1e-9  # [s] float slack of ROS-time comparisons (stamps are whole nanoseconds)
 
 QOS_SENSOR = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -88,6 +88,7 @@ from airli_ros.core.params import load_section, param
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.core.vpsto import MalletRef
 from airli_ros.nodes.common import (
+    EPS_T,
     add_node_arguments,
     QOS_COMMAND,
     QOS_SENSOR_SUB,
@@ -129,7 +130,6 @@ BAD_INPUT_REASONS = (
 )
 """Reasons a message is rejected (diagnostics ``bad_messages/<reason>``)."""
 
-_EPS_T = 1e-9  # [s] float slack of ROS-time comparisons (stamps are whole nanoseconds)
 
 
 class QpNodeState(StrEnum):
@@ -421,7 +421,7 @@ class JointQpNode(Node):
         self._js_last_t = data.t
         self._js = data
         pending = self._pending_t
-        if pending is not None and data.t >= pending + self.params.reference_sync_s - _EPS_T:
+        if pending is not None and data.t >= pending + self.params.reference_sync_s - EPS_T:
             self._flush("ros_time")
 
     def _plausible(self, data: JointStateData) -> bool:
@@ -541,7 +541,7 @@ class JointQpNode(Node):
         try:
             t = now_s(self)
             self._pending_t = None
-            if self._last_pub_t is None or t > self._last_pub_t + _EPS_T:
+            if self._last_pub_t is None or t > self._last_pub_t + EPS_T:
                 published = self._compute(t, waited_s=0.0)
         except Exception as exc:  # noqa: BLE001 -- a service must answer
             self._internal_error("stop", exc)
@@ -617,7 +617,7 @@ class JointQpNode(Node):
         if self._ref_stale(r, t):
             return False  # the MPC is silent: the watchdog decides, no waiting
         computed_t = r.ref.t - self._ref_ahead_s
-        return computed_t < t - 0.5 * p.reference_period_s - _EPS_T
+        return computed_t < t - 0.5 * p.reference_period_s - EPS_T
 
     def _flush(self, why: str) -> None:
         t = self._pending_t
@@ -642,7 +642,7 @@ class JointQpNode(Node):
         age would pass the timeout before the next tick keeps the brake within it.
         """
         period = 1.0 / self.params.rate_hz
-        return self._ref_age(r, t) + period > self.qp_config.watchdog_timeout + _EPS_T
+        return self._ref_age(r, t) + period > self.qp_config.watchdog_timeout + EPS_T
 
     def _ref_age(self, r: _Ref, t: float) -> float:
         """[s] age of a reference: since it came, or since its stamp says it was computed."""

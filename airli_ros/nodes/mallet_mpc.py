@@ -25,6 +25,14 @@ comes), so work never queues up. A tick slower than ``compute_budget_s`` of wall
 time is counted as slow (in lockstep sim time waits for the node, so only wall
 time shows it).
 
+Plan sync: when the contact planner is alive (its newest plan is from the period
+before) but this period's plan is not in yet, the tick waits for it, up to
+``plan_sync_s`` of ROS time (read off the joint-state stamps) and ``plan_sync_wall_s``
+of wall time, then plans for the tick's time. On the bridge's lockstep clock this
+runs planner then MPC in one tick, as the in-process agent does; in realtime the
+MPC's tick falls in just behind the planner's instead of up to a period after it
+(the joint QP waits for the MPC's reference in the same way).
+
 ROS time going backwards (a looping bag, a sim restart) resets the MPC and drops
 the inputs. ``~/reset`` (std_srvs/Trigger) resets the MPC (new episode).
 ``/diagnostics``: ticks, status counts, compute time p50/max, candidates,
@@ -68,6 +76,7 @@ from airli_ros.core.params import load_section, param
 from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.core.vpsto import ContactTarget, MalletRef, MpcConfig, MpcResult
 from airli_ros.nodes.common import (
+    EPS_T,
     add_node_arguments,
     QOS_SENSOR_SUB,
     QOS_STATE,
@@ -79,6 +88,7 @@ from airli_ros.nodes.common import (
     node_main,
     params_with,
     report_internal_error,
+    steady_clock,
 )
 from airli_ros.nodes.convert import (
     ContactPlanData,
@@ -130,6 +140,12 @@ class MalletMpcNodeParams:
         0.2, unit="s", lo=0.001, hi=10.0, doc="older contact plans are ignored (go home)")
     plan_max_future_s: float = param(
         0.1, unit="s", lo=0.0, hi=10.0, doc="plans stamped further ahead are rejected")
+    plan_period_s: float = param(
+        0.02, unit="s", lo=0.001, hi=1.0, doc="the contact planner's tick period")
+    plan_sync_s: float = param(
+        0.01, unit="s", lo=0.0, hi=1.0, doc="ROS time a tick waits for its period's plan (0: never)")
+    plan_sync_wall_s: float = param(
+        0.1, unit="s", lo=0.001, hi=10.0, doc="wall time a tick waits for it at most")
     accept_empty_frame: bool = param(True, doc="an empty frame id counts as the base frame")
     compute_budget_s: float = param(
         0.02, unit="s", lo=0.0001, hi=10.0, doc="wall time per tick; slower ticks are counted")
@@ -249,6 +265,8 @@ class MalletMpcNode(Node):
         self._last_tick_t: float | None = None
         self._skip_next = False
         self._braking = False
+        self._pending_t: float | None = None  # tick waiting for its period's plan
+        self._pending_wall = 0.0
         self._last_ref: MalletRef | None = None
         self._compute_s: collections.deque[float] = collections.deque(maxlen=p.stats_window)
         self._candidates: collections.deque[int] = collections.deque(maxlen=p.stats_window)
@@ -256,7 +274,7 @@ class MalletMpcNode(Node):
         self._diag = Diagnostics(self, f"{self.get_fully_qualified_name().lstrip('/')}: mpc",
                                  p.diagnostics_period_s, before_publish=self._fill_diagnostics)
         for key in ("ticks", "plans", "joint_states", "overruns", "skipped_ticks", "slow_ticks",
-                    "clock_jumps", "resets"):
+                    "clock_jumps", "resets", "plan_waits", "plan_wait_timeouts"):
             self._diag.increment(key, 0)
         self._ref_pub = self.create_publisher(MalletReference, self.topics.mallet_reference,
                                               QOS_STATE)
@@ -267,6 +285,8 @@ class MalletMpcNode(Node):
         self.create_subscription(ContactPlan, self.topics.contact_plan, self._on_plan, QOS_STATE)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._timer = create_control_timer(self, self._period, self._on_tick)
+        self._wait_timer = self.create_timer(0.5 * p.plan_sync_wall_s, self._on_wait_timer,
+                                             clock=steady_clock())
         self.get_logger().info(
             f"mallet MPC up: {self.topics.contact_plan} + {self.topics.joint_states} -> "
             f"{self.topics.mallet_reference} at {p.rate_hz:g} Hz "
@@ -318,6 +338,9 @@ class MalletMpcNode(Node):
             return
         self._js_last_t = data.t
         self._js, self._js_bad = data, None
+        pending = self._pending_t
+        if pending is not None and data.t >= pending + self.params.plan_sync_s - EPS_T:
+            self._flush("ros_time")
 
     def _on_plan(self, msg: ContactPlan) -> None:
         try:
@@ -354,6 +377,9 @@ class MalletMpcNode(Node):
                             f"stamp {data.t:.4f} s older than {self._plan.t:.4f} s")
             return
         self._plan = data
+        pending = self._pending_t
+        if pending is not None and not self._needs_plan(pending):
+            self._flush("plan")
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         try:
@@ -381,6 +407,8 @@ class MalletMpcNode(Node):
 
     def _tick(self) -> None:
         t = now_s(self)
+        if self._pending_t is not None:  # a period passed while waiting: go with what there is
+            self._flush("next_tick")
         if self._last_tick_t is not None and t < self._last_tick_t:
             self._diag.increment("clock_jumps")
             self.get_logger().warning(
@@ -394,6 +422,52 @@ class MalletMpcNode(Node):
             self._skip_next = False
             self._diag.increment("skipped_ticks")
             return
+        if self._needs_plan(t):
+            self._diag.increment("plan_waits")
+            self._pending_t, self._pending_wall = t, time.monotonic()
+            return
+        self._run_tick(t)
+
+    def _needs_plan(self, t: float) -> bool:
+        """Whether the tick at ``t`` should wait for the plan of its period: the planner
+        is alive (its newest plan is from the period before) and this period's is not in."""
+        p = self.params
+        plan = self._plan
+        if p.plan_sync_s <= 0.0 or plan is None:
+            return False
+        period = p.plan_period_s
+        return t - 1.5 * period - EPS_T <= plan.t < t - 0.5 * period - EPS_T
+
+    def _on_wait_timer(self) -> None:
+        try:
+            if (self._pending_t is not None
+                    and time.monotonic() - self._pending_wall >= self.params.plan_sync_wall_s):
+                self._flush("wall_time")
+        except Exception as exc:  # noqa: BLE001
+            self._internal_error("wait_timer", exc)
+
+    def _flush(self, why: str) -> None:
+        """Run the waiting tick now (its plan came, or the wait is over)."""
+        t = self._pending_t
+        if t is None:
+            return
+        self._pending_t = None
+        if why != "plan":
+            self._diag.increment("plan_wait_timeouts")
+            self._log.warn("plan_wait", f"plan for {t:.3f} s not in after "
+                                        f"{1e3 * (time.monotonic() - self._pending_wall):.1f} ms "
+                                        f"({why}): planning with the last one")
+        try:
+            self._run_tick(t)
+        except Exception as exc:  # noqa: BLE001 -- the loop degrades: brake
+            self._internal_error("tick", exc)
+            try:
+                self._publish_brake(t, "internal")
+            except Exception as exc2:  # noqa: BLE001
+                self._internal_error("publish", exc2)
+
+    def _run_tick(self, t: float) -> None:
+        """Plan and publish for the tick at ROS time ``t``."""
         wall0 = time.perf_counter()
         self._diag.increment("ticks")
         tick = self._plan_tick(t)
