@@ -578,6 +578,25 @@ def test_prepare_pushes_are_replanned_not_held() -> None:
     assert not again.reason.startswith("held: ")
 
 
+@pytest.mark.parametrize("bearing", [-2.6, -2.2, 2.2, 2.6])
+def test_a_walk_round_from_close_to_the_puck_keeps_off_it(pulling: ModalContactPlanner,
+                                                          bearing: float) -> None:
+    """A mallet already inside the walk circle, just off the contact circle on our side of
+    a deep puck that must be pushed from its far side: the straight move to the step's
+    end never takes the mallet nearer the puck than it is, or than half the clearance
+    outside the contact circle (a full step's chord from there clips the puck)."""
+    prepare = pulling.pull[0]
+    puck = np.array([1.25, 0.0])
+    start = puck + (R + 0.01) * np.array([math.cos(bearing), math.sin(bearing)])
+    plan = prepare.plan(belief([puck[0], puck[1], 0.0, 0.0]), MalletState(start, np.zeros(2)), 0.0)
+    assert plan.valid and np.linalg.norm(plan.mallet_vel) == 0.0, plan.reason  # a walk
+    assert np.linalg.norm(plan.mallet_pos - puck) == pytest.approx(R + CP.prepare.stage_clearance, abs=1e-9)
+    seg = plan.mallet_pos - start
+    ts = np.linspace(0.0, 1.0, 201)
+    closest = float(np.min(np.linalg.norm(start[None] + ts[:, None] * seg[None] - puck, axis=1)))
+    assert closest >= min(R + 0.01, R + 0.5 * CP.prepare.stage_clearance) - 1e-9, closest
+
+
 @pytest.fixture(scope="module")
 def pulling() -> ModalContactPlanner:
     planner = ModalContactPlanner.from_params(MODEL, SPEED, ShootingPlanner.from_params(SP), CP, TABLE, ROBOT)

@@ -1180,16 +1180,20 @@ class PreparePlanner(_Sampled):
         if any_best.cost >= c_none:
             return ContactPlan.invalid(
                 self.mode, t, f"no push beats the puck's own slide (cost {any_best.cost:.2f} >= {c_none:.2f})")
-        return self._walk_around(path.states[any_best.k], mallet_now, any_best, t)
+        return self._walk_around(path.states[any_best.k], mallet_now, any_best, t,
+                                 puck_now=np.asarray(belief.mean, dtype=float)[:2])
 
     def _walk_around(self, puck: np.ndarray, mallet_now: np.ndarray, choice: _PrepareChoice,
-                     t: float) -> ContactPlan:
+                     t: float, puck_now: np.ndarray | None = None) -> ContactPlan:
         """A move (mallet at rest, no contact) around the puck toward the blocked contact of ``choice``.
 
         The mallet goes along the circle ``stage_clearance`` outside the contact circle,
         at most ``stage_step`` per plan, the way round that stays in the mallet box,
         toward the point behind the contact (on its normal), from which the approach is
         straight; replanned every tick, so the mallet walks on until the contact is clear.
+        The straight move to the step's end keeps half the clearance off the puck (where
+        it will be at the contact and where it is now, ``puck_now``): a mallet inside the
+        circle takes a shorter step, or first goes straight out to the circle.
         """
         p = self.params
         radius = self.r_contact + p.stage_clearance
@@ -1197,14 +1201,21 @@ class PreparePlanner(_Sampled):
         phi_m = math.atan2(rel[1], rel[0])
         phi_s = choice.angle + math.pi  # behind the contact: puck - radius * normal
         gap = float(_angle_wrap(np.array(phi_s - phi_m)))
+        pucks = [puck[:2]] + ([np.asarray(puck_now, dtype=float)[:2]] if puck_now is not None else [])
+        keep_off = self.r_contact + 0.5 * p.stage_clearance
         best: tuple[float, np.ndarray] | None = None
         for arc in (gap, gap - math.copysign(2.0 * math.pi, gap)):  # the short way round, then the long
             step = float(np.clip(arc, -p.stage_step, p.stage_step))
             phis = phi_m + np.linspace(0.0, step, 7)
             pts = puck[None, :2] + radius * np.stack([np.cos(phis), np.sin(phis)], axis=1)
             if bool(np.all(self.box.contains(pts))) and bool(np.all(pts[:, 0] <= p.mallet_x_max)):
+                starts = np.repeat(mallet_now[None], len(pts), axis=0)
+                clear = np.all([_segment_distance(starts, pts, np.repeat(c[None], len(pts), axis=0))
+                                >= keep_off for c in pucks], axis=0)
+                clear[0] = True  # straight out to the circle: away from the puck
+                end = pts[int(np.flatnonzero(clear)[-1])]
                 if best is None or abs(arc) < best[0]:
-                    best = (abs(arc), pts[-1])
+                    best = (abs(arc), end)
         if best is None:
             return ContactPlan.invalid(self.mode, t, "no way round the puck to the blocked prepare contact")
         target = best[1]
