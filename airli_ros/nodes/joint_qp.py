@@ -131,7 +131,6 @@ BAD_INPUT_REASONS = (
 """Reasons a message is rejected (diagnostics ``bad_messages/<reason>``)."""
 
 
-
 class QpNodeState(StrEnum):
     """What the node does with the reference."""
 

@@ -395,13 +395,16 @@ class MalletMpcNode(Node):
 
     # --------------------------------------------------------------------- tick
     def _on_tick(self) -> None:
+        self._guarded(self._tick)
+
+    def _guarded(self, run: Callable[[], None]) -> None:
+        """Run a tick; an exception in it is reported and a braking reference goes out."""
         try:
-            self._tick()
+            run()
         except Exception as exc:  # noqa: BLE001 -- the loop degrades: brake
             self._internal_error("tick", exc)
             try:
-                t = now_s(self)
-                self._publish_brake(t, "internal")
+                self._publish_brake(now_s(self), "internal")
             except Exception as exc2:  # noqa: BLE001
                 self._internal_error("publish", exc2)
 
@@ -457,14 +460,7 @@ class MalletMpcNode(Node):
             self._log.warn("plan_wait", f"plan for {t:.3f} s not in after "
                                         f"{1e3 * (time.monotonic() - self._pending_wall):.1f} ms "
                                         f"({why}): planning with the last one")
-        try:
-            self._run_tick(t)
-        except Exception as exc:  # noqa: BLE001 -- the loop degrades: brake
-            self._internal_error("tick", exc)
-            try:
-                self._publish_brake(t, "internal")
-            except Exception as exc2:  # noqa: BLE001
-                self._internal_error("publish", exc2)
+        self._guarded(lambda: self._run_tick(t))
 
     def _run_tick(self, t: float) -> None:
         """Plan and publish for the tick at ROS time ``t``."""
