@@ -116,7 +116,11 @@ def test_bag_info_prints_counts_duration_and_rates(live_bag: Path) -> None:
     _, type_str, count, rate = line.split()
     assert (type_str, int(count)) == ("sensor_msgs/msg/JointState", js.count)
     assert float(rate) == pytest.approx(js.rate_hz, abs=0.01)
-    assert 120.0 < float(rate) < 210.0  # published every 5 ms (plus the sleep's overshoot)
+    # the rate is the bag's own: messages less one over the span of their log times (the
+    # talker's real rate is the loaded machine's, so it is not judged here)
+    logs = np.array([m.log_time_ns for m in read_bag(live_bag, [JS_TOPIC])], dtype=float)
+    assert len(logs) == js.count and np.all(np.diff(logs) >= 0)
+    assert float(rate) == pytest.approx((len(logs) - 1) * 1e9 / (logs[-1] - logs[0]), abs=0.01)
     assert f"duration:  {info.duration_s:.3f} s" in res.stdout
     assert "complete" in res.stdout and "INCOMPLETE" not in res.stdout
 
