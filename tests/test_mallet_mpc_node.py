@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
@@ -125,22 +126,41 @@ def _wait_for(cond: Callable[[], bool], what: str) -> None:
         time.sleep(0.001)
 
 
+@dataclass
+class Rig:
+    """The node under test on a private /clock, and a probe node with its input publishers."""
+
+    ctx: Context
+    topics: Any
+    node: MalletMpcNode
+    probe: Any
+    clock_pub: Any
+    js_pub: Any
+    plan_pub: Any
+
+
+def make_rig(tag: str, params: Any, ticks: list[MpcTick]) -> Rig:
+    """The MPC node (lockstep sim time, topics under ``/tag``) and a probe publishing to it."""
+    ctx = make_context(tag)
+    topics = dataclasses.replace(
+        load_topics(), joint_states=f"/{tag}/joint_states", contact_plan=f"/{tag}/contact_plan",
+        mallet_reference=f"/{tag}/reference", mallet_trajectory=f"/{tag}/trajectory")
+    node = MalletMpcNode(params, topics=topics, context=ctx, on_tick=ticks.append,
+                         parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True),
+                                              Parameter("clock_mode", value="lockstep")])
+    probe = rclpy.create_node(f"{tag}_probe", context=ctx)
+    return Rig(ctx, topics, node, probe, probe.create_publisher(Clock, "/clock", QOS_CLOCK),
+               probe.create_publisher(JointState, topics.joint_states, QOS_SENSOR),
+               probe.create_publisher(ContactPlan, topics.contact_plan, QOS_STATE))
+
+
 @pytest.fixture(scope="module")
 def run() -> Iterator[Run]:
     tag = f"mpcn{os.getpid()}"
-    ctx = make_context(tag)
-    base = load_topics()
-    topics = dataclasses.replace(
-        base, joint_states=f"/{tag}/joint_states", contact_plan=f"/{tag}/contact_plan",
-        mallet_reference=f"/{tag}/reference", mallet_trajectory=f"/{tag}/trajectory")
     ticks: list[MpcTick] = []
-    node = MalletMpcNode(NODE_PARAMS, topics=topics, context=ctx, on_tick=ticks.append,
-                         parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True),
-                                              Parameter("clock_mode", value="lockstep")])
-    probe = rclpy.create_node("mpcn_probe", context=ctx)
-    clock_pub = probe.create_publisher(Clock, "/clock", QOS_CLOCK)
-    js_pub = probe.create_publisher(JointState, topics.joint_states, QOS_SENSOR)
-    plan_pub = probe.create_publisher(ContactPlan, topics.contact_plan, QOS_STATE)
+    rig = make_rig(tag, NODE_PARAMS, ticks)
+    ctx, topics, node, probe = rig.ctx, rig.topics, rig.node, rig.probe
+    clock_pub, js_pub, plan_pub = rig.clock_pub, rig.js_pub, rig.plan_pub
     lock = threading.Lock()
     refs: list[tuple[float, MalletReference]] = []
     trajs: list[MalletTrajectory] = []
@@ -376,19 +396,11 @@ def test_a_tick_waits_for_the_plan_of_its_period_while_the_planner_is_alive() ->
     tick's time; a joint state stamped ``plan_sync_s`` past the tick ends the wait with
     the last plan; a silent planner (newest plan two periods old) is not waited for."""
     tag = f"mpcs{os.getpid()}"
-    ctx = make_context(tag)
-    topics = dataclasses.replace(
-        load_topics(), joint_states=f"/{tag}/joint_states", contact_plan=f"/{tag}/contact_plan",
-        mallet_reference=f"/{tag}/reference", mallet_trajectory=f"/{tag}/trajectory")
     params = dataclasses.replace(NODE_PARAMS, plan_sync_wall_s=5.0)  # the wall limit stays out
     ticks: list[MpcTick] = []
-    node = MalletMpcNode(params, topics=topics, context=ctx, on_tick=ticks.append,
-                         parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True),
-                                              Parameter("clock_mode", value="lockstep")])
-    probe = rclpy.create_node("mpcs_probe", context=ctx)
-    clock_pub = probe.create_publisher(Clock, "/clock", QOS_CLOCK)
-    js_pub = probe.create_publisher(JointState, topics.joint_states, QOS_SENSOR)
-    plan_pub = probe.create_publisher(ContactPlan, topics.contact_plan, QOS_STATE)
+    rig = make_rig(tag, params, ticks)
+    ctx, topics, node, probe = rig.ctx, rig.topics, rig.node, rig.probe
+    clock_pub, js_pub, plan_pub = rig.clock_pub, rig.js_pub, rig.plan_pub
     refs: list[float] = []
     probe.create_subscription(MalletReference, topics.mallet_reference,
                               lambda m: refs.append(from_stamp(m.header.stamp)), QOS_STATE)

@@ -81,6 +81,7 @@ __all__ = [
     "from_duration",
     "now_s",
     "steady_clock",
+    "PendingTick",
     "Diagnostics",
     "CallbackMeter",
     "COMPUTE_METER_PARAM",
@@ -203,6 +204,42 @@ def now_s(node: Node) -> float:
 def steady_clock() -> Clock:
     """A monotonic wall clock for timers that must run whatever ``use_sim_time`` says."""
     return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class PendingTick:
+    """A control tick held back until the input computed for it comes (the joint QP waits
+    for its period's mallet reference, the mallet MPC for its period's contact plan).
+
+    The node :meth:`hold` s the tick's ROS time; the input's arrival, a later input stamp
+    past ``sync_s`` (:meth:`stamp_passed`), ``wall_s`` of wall time (:meth:`overdue`, from
+    a steady-time timer) or the next tick :meth:`take` s it back, and the node runs it then.
+    """
+
+    def __init__(self) -> None:
+        self.t: float | None = None  # [s] ROS time of the held tick
+        self._wall = 0.0
+
+    def hold(self, t: float) -> None:
+        self.t, self._wall = t, time.monotonic()
+
+    def clear(self) -> None:
+        self.t = None
+
+    def stamp_passed(self, stamp: float, sync_s: float) -> bool:
+        """Whether an input stamped ``stamp`` [s] is ``sync_s`` past the held tick."""
+        return self.t is not None and stamp >= self.t + sync_s - EPS_T
+
+    def overdue(self, wall_s: float) -> bool:
+        """Whether the held tick has waited ``wall_s`` of wall time."""
+        return self.t is not None and time.monotonic() - self._wall >= wall_s
+
+    def take(self) -> tuple[float, float] | None:
+        """(ROS time of the held tick, wall seconds it waited), and no tick is held; None if none was."""
+        t = self.t
+        if t is None:
+            return None
+        self.t = None
+        return t, time.monotonic() - self._wall
 
 
 RELAY_DELAY_S = 5e-5

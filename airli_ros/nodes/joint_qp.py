@@ -89,6 +89,7 @@ from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.core.vpsto import MalletRef
 from airli_ros.nodes.common import (
     EPS_T,
+    PendingTick,
     add_node_arguments,
     QOS_COMMAND,
     QOS_SENSOR_SUB,
@@ -329,8 +330,7 @@ class JointQpNode(Node):
         self._last_pub_t: float | None = None
         self._last_cmd: tuple[np.ndarray, np.ndarray] | None = None  # (q, dq) last published
         self._hold_q: np.ndarray | None = None  # braked: the position held
-        self._pending_t: float | None = None
-        self._pending_wall = 0.0
+        self._pending = PendingTick()  # a tick waiting for its period's reference
         self._last_status: JointQpStatus | None = None
         self._solve_s: collections.deque[float] = collections.deque(maxlen=p.stats_window)
         self._step_s: collections.deque[float] = collections.deque(maxlen=p.stats_window)
@@ -419,8 +419,7 @@ class JointQpNode(Node):
             return
         self._js_last_t = data.t
         self._js = data
-        pending = self._pending_t
-        if pending is not None and data.t >= pending + self.params.reference_sync_s - EPS_T:
+        if self._pending.stamp_passed(data.t, self.params.reference_sync_s):
             self._flush("ros_time")
 
     def _plausible(self, data: JointStateData) -> bool:
@@ -506,7 +505,7 @@ class JointQpNode(Node):
             self._ref, self._ref_bad = None, bad[0]
             return
         self._ref, self._ref_bad = _Ref(ref, t), None
-        pending = self._pending_t
+        pending = self._pending.t
         if pending is not None and not self._needs_wait(pending):
             self._flush("reference")
 
@@ -539,7 +538,7 @@ class JointQpNode(Node):
         published = False
         try:
             t = now_s(self)
-            self._pending_t = None
+            self._pending.clear()
             if self._last_pub_t is None or t > self._last_pub_t + EPS_T:
                 published = self._compute(t, waited_s=0.0)
         except Exception as exc:  # noqa: BLE001 -- a service must answer
@@ -574,7 +573,7 @@ class JointQpNode(Node):
 
     def _tick(self) -> None:
         t = now_s(self)
-        if self._pending_t is not None:  # a period passed while waiting: go with what there is
+        if self._pending.t is not None:  # a period passed while waiting: go with what there is
             self._flush("next_tick")
         if self._last_tick_t is not None and t < self._last_tick_t:
             self._diag.increment("clock_jumps")
@@ -592,15 +591,13 @@ class JointQpNode(Node):
         self._diag.increment("ticks")
         if self._needs_wait(t):
             self._diag.increment("waits")
-            self._pending_t = t
-            self._pending_wall = time.monotonic()
+            self._pending.hold(t)
             return
         self._compute(t, waited_s=0.0)
 
     def _on_wait_timer(self) -> None:
         try:
-            if (self._pending_t is not None
-                    and time.monotonic() - self._pending_wall >= self.params.reference_sync_wall_s):
+            if self._pending.overdue(self.params.reference_sync_wall_s):
                 self._flush("wall_time")
         except Exception as exc:  # noqa: BLE001
             self._internal_error("wait_timer", exc)
@@ -619,11 +616,10 @@ class JointQpNode(Node):
         return computed_t < t - 0.5 * p.reference_period_s - EPS_T
 
     def _flush(self, why: str) -> None:
-        t = self._pending_t
-        if t is None:
+        held = self._pending.take()
+        if held is None:
             return
-        self._pending_t = None
-        waited = time.monotonic() - self._pending_wall
+        t, waited = held
         if why in ("wall_time", "next_tick", "ros_time"):
             self._diag.increment("wait_timeouts")
             self._log.warn("wait", f"reference for {t:.3f} s not in after {1e3 * waited:.1f} ms "

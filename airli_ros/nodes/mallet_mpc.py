@@ -77,6 +77,7 @@ from airli_ros.core.topics import TopicsConfig, load_topics
 from airli_ros.core.vpsto import ContactTarget, MalletRef, MpcConfig, MpcResult
 from airli_ros.nodes.common import (
     EPS_T,
+    PendingTick,
     add_node_arguments,
     QOS_SENSOR_SUB,
     QOS_STATE,
@@ -265,8 +266,7 @@ class MalletMpcNode(Node):
         self._last_tick_t: float | None = None
         self._skip_next = False
         self._braking = False
-        self._pending_t: float | None = None  # tick waiting for its period's plan
-        self._pending_wall = 0.0
+        self._pending = PendingTick()  # a tick waiting for its period's plan
         self._last_ref: MalletRef | None = None
         self._compute_s: collections.deque[float] = collections.deque(maxlen=p.stats_window)
         self._candidates: collections.deque[int] = collections.deque(maxlen=p.stats_window)
@@ -338,8 +338,7 @@ class MalletMpcNode(Node):
             return
         self._js_last_t = data.t
         self._js, self._js_bad = data, None
-        pending = self._pending_t
-        if pending is not None and data.t >= pending + self.params.plan_sync_s - EPS_T:
+        if self._pending.stamp_passed(data.t, self.params.plan_sync_s):
             self._flush("ros_time")
 
     def _on_plan(self, msg: ContactPlan) -> None:
@@ -377,7 +376,7 @@ class MalletMpcNode(Node):
                             f"stamp {data.t:.4f} s older than {self._plan.t:.4f} s")
             return
         self._plan = data
-        pending = self._pending_t
+        pending = self._pending.t
         if pending is not None and not self._needs_plan(pending):
             self._flush("plan")
 
@@ -410,7 +409,7 @@ class MalletMpcNode(Node):
 
     def _tick(self) -> None:
         t = now_s(self)
-        if self._pending_t is not None:  # a period passed while waiting: go with what there is
+        if self._pending.t is not None:  # a period passed while waiting: go with what there is
             self._flush("next_tick")
         if self._last_tick_t is not None and t < self._last_tick_t:
             self._diag.increment("clock_jumps")
@@ -427,7 +426,7 @@ class MalletMpcNode(Node):
             return
         if self._needs_plan(t):
             self._diag.increment("plan_waits")
-            self._pending_t, self._pending_wall = t, time.monotonic()
+            self._pending.hold(t)
             return
         self._run_tick(t)
 
@@ -443,22 +442,20 @@ class MalletMpcNode(Node):
 
     def _on_wait_timer(self) -> None:
         try:
-            if (self._pending_t is not None
-                    and time.monotonic() - self._pending_wall >= self.params.plan_sync_wall_s):
+            if self._pending.overdue(self.params.plan_sync_wall_s):
                 self._flush("wall_time")
         except Exception as exc:  # noqa: BLE001
             self._internal_error("wait_timer", exc)
 
     def _flush(self, why: str) -> None:
         """Run the waiting tick now (its plan came, or the wait is over)."""
-        t = self._pending_t
-        if t is None:
+        held = self._pending.take()
+        if held is None:
             return
-        self._pending_t = None
+        t, waited = held
         if why != "plan":
             self._diag.increment("plan_wait_timeouts")
-            self._log.warn("plan_wait", f"plan for {t:.3f} s not in after "
-                                        f"{1e3 * (time.monotonic() - self._pending_wall):.1f} ms "
+            self._log.warn("plan_wait", f"plan for {t:.3f} s not in after {1e3 * waited:.1f} ms "
                                         f"({why}): planning with the last one")
         self._guarded(lambda: self._run_tick(t))
 
